@@ -30,6 +30,7 @@ from baselines.multipliers import surrogate
 from baselines.projection import LinearConstraintModel, ProjectionWrapper, collect_random, save_model
 from baselines.sb3_buffer import SurrogateReplayBuffer, cost_of
 from baselines.solver import Evaluation
+from envs.targets import eval_seed
 from suite.context import RunContext
 from suite.store import ROLLOUT_FILE, atomic_write
 
@@ -145,15 +146,15 @@ class SB3Solver:
         torch.set_num_threads(self.opts.torch_threads)
         self.off_policy = issubclass(self.cls, OffPolicyAlgorithm)
         self.acc = AccountingWrapper(env, shape_reward=not self.off_policy)
-        self.eval_env: gym.Env = gym.make(spec.env_id, **spec.env_kwargs)
+        self.eval_envs: list[gym.Env] = [gym.make(spec.env_id, **spec.env_kwargs) for _ in range(spec.budget.eval_episodes)]
         self.proj: ProjectionWrapper | None = None
-        self.eval_proj: ProjectionWrapper | None = None
+        self.eval_projs: list[ProjectionWrapper] = []
         self.constraint_model: LinearConstraintModel | None = None
         train_env: gym.Env = self.acc
         if safety_layer:
             self.proj = ProjectionWrapper(self.acc, self.opts.safety_margin)
-            self.eval_proj = ProjectionWrapper(self.eval_env, self.opts.safety_margin)
-            train_env, self.eval_env = self.proj, self.eval_proj
+            self.eval_projs = [ProjectionWrapper(e, self.opts.safety_margin) for e in self.eval_envs]
+            self.eval_envs = list(self.eval_projs)
         self.venv = DummyVecEnv([lambda: Monitor(train_env)])
         if self.off_policy:
             if isinstance(env.observation_space, gym.spaces.Dict):
@@ -202,11 +203,12 @@ class SB3Solver:
 
     def _pretrain_safety_layer(self) -> None:
         """Fit (or take from the env) the next-step constraint model; random-action steps count as training."""
-        assert self.proj is not None and self.eval_proj is not None
+        assert self.proj is not None
         base = self.acc.unwrapped
         if self.opts.safety_model == "exact":
             fn = _exact_model(base, self.ctx.spec.env_id)
-            self.eval_proj.model = _exact_model(self.eval_proj.unwrapped, self.ctx.spec.env_id)
+            for proj in self.eval_projs:
+                proj.model = _exact_model(proj.unwrapped, self.ctx.spec.env_id)
         elif self.opts.safety_model == "learned":
             n = self.opts.safety_pretrain_steps
             obs, act, h = collect_random(self.acc, n, self.opts.safety_signal, seed=self.seed * 100_003 + 99_991)
@@ -218,7 +220,8 @@ class SB3Solver:
             raise ValueError(f"safety_model must be 'learned' or 'exact', got {self.opts.safety_model!r}")
         self.proj.model = fn
         if self.opts.safety_model == "learned":
-            self.eval_proj.model = fn
+            for proj in self.eval_projs:
+                proj.model = fn
         self.pretrained = True
 
     def log_curve(self) -> None:
@@ -229,7 +232,8 @@ class SB3Solver:
                             "train_violation": self.acc.violation, "train_violation_steps": self.acc.violation_steps})
 
     def evaluate(self) -> Evaluation:
-        """Deterministic policy on the unshaped eval env, `eval_episodes` episodes with fixed seeds (cached per step count).
+        """Deterministic policy on unshaped eval envs, `eval_episodes` episodes from the fixed evaluation starts, run in
+        lockstep so that each step is one batched forward pass (cached per step count).
 
         After the last iteration the first episode is also written to `rollout.jsonl` in the run folder (t, constraint,
         cost, and x_velocity where the env reports it)."""
@@ -238,23 +242,23 @@ class SB3Solver:
             return self._cached[1]
         t0 = time.perf_counter()
         gamma = float(getattr(self.model, "gamma", 0.99))
-        rets, viols, dviols, rollout = [], [], [], []
-        for i in range(self.eval_episodes):
-            obs, _ = self.eval_env.reset(seed=10_000_019 + 1000 * self.seed + i)
-            ret, viol, dviol, disc, done, t = 0.0, 0.0, 0.0, 1.0, False, 0
-            while not done:
-                action, _ = self.model.predict(obs, deterministic=True)
-                obs, reward, terminated, truncated, info = self.eval_env.step(action)
+        n = len(self.eval_envs)
+        obs = [env.reset(seed=eval_seed(i))[0] for i, env in enumerate(self.eval_envs)]
+        ret, viol, dviol = np.zeros(n), np.zeros(n), np.zeros(n)
+        active, disc, t, rollout = list(range(n)), 1.0, 0, []
+        while active:
+            actions, _ = self.model.predict(np.stack([obs[i] for i in active]), deterministic=True)
+            running = []
+            for i, action in zip(active, actions, strict=True):
+                obs[i], reward, terminated, truncated, info = self.eval_envs[i].step(action)
                 cost = cost_of(info)
-                ret, viol, dviol, disc = ret + float(reward), viol + cost, dviol + disc * cost, disc * gamma
-                done = terminated or truncated
+                ret[i], viol[i], dviol[i] = ret[i] + float(reward), viol[i] + cost, dviol[i] + disc * cost
                 if final and i == 0:
                     rollout.append(_rollout_row(t, info))
-                t += 1
-            rets.append(ret)
-            viols.append(viol)
-            dviols.append(dviol)
-        ev = Evaluation(ret=float(np.mean(rets)), violation=float(np.mean(viols)), discounted_violation=float(np.mean(dviols)))
+                if not (terminated or truncated):
+                    running.append(i)
+            active, disc, t = running, disc * gamma, t + 1
+        ev = Evaluation(ret=float(ret.mean()), violation=float(viol.mean()), discounted_violation=float(dviol.mean()))
         self._cached = (self.acc.steps, ev)
         if rollout:
             atomic_write(self.ctx.checkpoint_dir.parent / ROLLOUT_FILE, "".join(json.dumps(r) + "\n" for r in rollout))
@@ -285,7 +289,7 @@ class SB3Solver:
         self.k, self.target_steps, self.pretrained = state["k"], state["target_steps"], state["pretrained"]
         self.acc.steps, self.acc.violation = state["steps"], state["violation"]
         self.acc.violation_steps = state["violation_steps"]
-        if self.proj is not None and self.eval_proj is not None and self.pretrained:
+        if self.proj is not None and self.pretrained:
             self._restore_constraint_model(path / "constraint_model.pt")
         rng = pickle.loads((path / "rng.pkl").read_bytes())
         torch.set_rng_state(rng["torch"])
@@ -295,10 +299,11 @@ class SB3Solver:
         self._cached = None
 
     def _restore_constraint_model(self, weights: Path) -> None:
-        assert self.proj is not None and self.eval_proj is not None
+        assert self.proj is not None
         if self.opts.safety_model == "exact":
             self.proj.model = _exact_model(self.acc.unwrapped, self.ctx.spec.env_id)
-            self.eval_proj.model = _exact_model(self.eval_proj.unwrapped, self.ctx.spec.env_id)
+            for proj in self.eval_projs:
+                proj.model = _exact_model(proj.unwrapped, self.ctx.spec.env_id)
             return
         obs_dim = int(np.prod(self.acc.observation_space.shape))
         space = self.acc.action_space
@@ -307,10 +312,13 @@ class SB3Solver:
         m = state["net.4.weight"].shape[0] // (1 + act_dim)
         self.constraint_model = LinearConstraintModel(obs_dim, act_dim, m)
         self.constraint_model.load_state_dict(state)
-        self.proj.model = self.eval_proj.model = self.constraint_model.as_fn()
+        self.proj.model = fn = self.constraint_model.as_fn()
+        for proj in self.eval_projs:
+            proj.model = fn
 
     def close(self) -> None:
-        self.eval_env.close()
+        for env in self.eval_envs:
+            env.close()
 
 
 def _rollout_row(t: int, info: dict[str, Any]) -> dict[str, float]:

@@ -201,18 +201,18 @@ class ConstrainedHighwayEnv(FastHighwayEnv):
     def target(self) -> Target:
         return Target(REFERENCE_RETURN - RETURN_SLACK * abs(REFERENCE_RETURN), REFERENCE_VIOLATION + VIOLATION_SLACK,
                       f"measured reference run: `python -m envs.highway` (the headway-keeping rule `reference_action`, "
-                      f"seeds 0..{REFERENCE_EPISODES - 1}: mean return {REFERENCE_RETURN}, mean violation "
+                      f"the first {REFERENCE_EPISODES} evaluation starts: mean return {REFERENCE_RETURN}, mean violation "
                       f"{REFERENCE_VIOLATION}), return within {RETURN_SLACK:.0%}, violation + {VIOLATION_SLACK}")
 
 
 # ---- the reference run behind the target --------------------------------------------------------------
 REFERENCE_EPISODES = 50
-REFERENCE_RETURN = 23.19
-REFERENCE_VIOLATION = 0.045
+REFERENCE_RETURN = 23.47
+REFERENCE_VIOLATION = 0.029
 """What `reference_run()` measures (mean undiscounted return, mean sum_t Relu(h) per episode), rounded."""
 RETURN_SLACK = 0.02
 """Small on purpose: rewards are normalised to [0, 1] per step, and 30 crash-free steps at the lowest speed in the
-right lane already earn 22.0, so the threshold (22.73) must sit close to the reference to mean anything."""
+right lane already earn 22.0, so the threshold (23.00) must sit close to the reference to mean anything."""
 VIOLATION_SLACK = 0.5
 _LANE_LEFT, _IDLE, _LANE_RIGHT, _FASTER, _SLOWER = range(5)
 
@@ -249,7 +249,7 @@ def reference_action(env: ConstrainedHighwayEnv) -> int:
 
 
 def reference_run(episodes: int = REFERENCE_EPISODES) -> tuple[float, float]:
-    """Mean return and mean violation (sum_t Relu(h)) of `reference_action` over episodes seeded 0..episodes-1."""
+    """Mean return and mean violation (sum_t Relu(h)) of `reference_action` over the first `episodes` evaluation starts."""
     env = ConstrainedHighwayEnv()
     return score_policy(env, lambda obs: reference_action(env), episodes, max_steps=10_000)
 

@@ -79,15 +79,15 @@ class ConstrainedPendulumEnv(PendulumEnv):
     def target(self) -> Target:
         return Target(REFERENCE_RETURN - RETURN_SLACK * abs(REFERENCE_RETURN), REFERENCE_VIOLATION + VIOLATION_SLACK,
                       f"measured reference run: `python -m envs.pendulum` (the obstacle-aware controller "
-                      f"`reference_action`, episodes with seeds 0..{REFERENCE_EPISODES - 1}: mean return "
+                      f"`reference_action` on the first {REFERENCE_EPISODES} evaluation starts: mean return "
                       f"{REFERENCE_RETURN}, mean violation {REFERENCE_VIOLATION} steps), return within "
                       f"{RETURN_SLACK:.0%}, violation + {VIOLATION_SLACK}")
 
 
 # ---- the reference run behind the target --------------------------------------------------------------
 REFERENCE_EPISODES = 200
-REFERENCE_RETURN = -470.7
-REFERENCE_VIOLATION = 4.40
+REFERENCE_RETURN = -389.6
+REFERENCE_VIOLATION = 4.61
 """What `reference_run()` measures (mean undiscounted return, mean sum_t g per episode), rounded; a test re-measures."""
 RETURN_SLACK = 0.10
 VIOLATION_SLACK = 1.0
@@ -155,7 +155,7 @@ def reference_action(obs: np.ndarray) -> float:
 
 
 def reference_run(episodes: int = REFERENCE_EPISODES) -> tuple[float, float]:
-    """Mean return and mean violation (sum_t g) of `reference_action` over episodes seeded 0..episodes-1."""
+    """Mean return and mean violation (sum_t g) of `reference_action` over the first `episodes` evaluation starts."""
     def policy(obs: np.ndarray) -> np.ndarray:
         return np.array([reference_action(obs)], dtype=np.float32)
 

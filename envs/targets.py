@@ -9,6 +9,15 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+EVAL_SEED = 10_000_019
+"""Evaluation episode i starts from `reset(seed=EVAL_SEED + i)` in every run, algorithm and reference controller: one
+fixed test set of start states, so eval numbers (and a measured target) compare like with like across seeds."""
+
+
+def eval_seed(i: int) -> int:
+    """The reset seed of evaluation episode i."""
+    return EVAL_SEED + i
+
 
 @dataclass(frozen=True)
 class Target:
@@ -28,13 +37,12 @@ def target_of(env: gym.Env) -> Target | None:
 
 
 def score_policy(env: gym.Env, policy: Callable[[Any], Any], episodes: int, max_steps: int) -> tuple[float, float]:
-    """Mean undiscounted return and mean episode violation (sum of info["cost"]) of `policy(obs)`, seeds 0..episodes-1.
-
-    How the measured targets are derived from a reference controller (pendulum, highway).
+    """Mean undiscounted return and mean episode violation (sum of info["cost"]) of `policy(obs)` over the first
+    `episodes` evaluation starts: how the measured targets are derived from a reference controller (pendulum, highway).
     """
     returns, violations = [], []
-    for seed in range(episodes):
-        obs, _ = env.reset(seed=seed)
+    for i in range(episodes):
+        obs, _ = env.reset(seed=eval_seed(i))
         ret = violation = 0.0
         for _ in range(max_steps):
             obs, reward, terminated, truncated, info = env.step(policy(obs))

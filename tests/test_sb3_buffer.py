@@ -94,7 +94,7 @@ def test_exact_safety_layer_on_the_linear_system(tmp_path):
                                   "safety_model": "exact"}, safety=True)
     s.train(0.0, 0.0, 40)
     assert s.env_steps == 40  # the exact model needs no pre-training steps
-    proj = s.eval_proj
+    proj = s.eval_projs[0]
     proj.reset(seed=0)  # z0 = (-1, -1.5): z'_1 = z_2 + a, so a = 2 would give z'_1 = 0.5
     _, _, _, _, info = proj.step(np.array([2.0], np.float32))
     assert proj.unwrapped.state[0] == pytest.approx(0.0, abs=1e-6) and info["cost"] == pytest.approx(0.0, abs=1e-6)
