@@ -2,12 +2,12 @@
 
 from baselines.multipliers import Multipliers
 from baselines.outer_loop import MultiplierMethod
+from suite.errors import check_range
 from suite.registry import register
 
 
 @register("al-rl")
 def al_rl(rho0: float = 1.0, c_rho: float = 1.0, lr: float = 0.01) -> MultiplierMethod:
     """Augmented Lagrangian RL: surrogate r + lam*Relu(g) - rho/2*Relu(g)^2, lam by dual ascent, rho <- c_rho*rho."""
-    if rho0 <= 0:
-        raise ValueError(f"al-rl needs rho0 > 0 (rho0 = 0 is `lagrangian`), got {rho0}")
+    check_range("rho0", rho0, rho0 > 0, "> 0 (rho0 = 0 is the `lagrangian` algorithm)")
     return MultiplierMethod(Multipliers(rho=rho0, c_rho=c_rho, lr=lr))

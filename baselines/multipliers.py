@@ -6,6 +6,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from suite.errors import check_range
+
 
 def surrogate(reward: np.ndarray | float, cost: np.ndarray | float, lam: float, rho: float) -> np.ndarray | float:
     """Eq. 8: r + lam * Relu(g) - (rho / 2) * Relu(g)^2, with `cost` = Relu(g); floats or broadcasting arrays."""
@@ -27,14 +29,10 @@ class Multipliers:
     dual_update: bool = True
 
     def __post_init__(self) -> None:
-        if self.lam > 0:
-            raise ValueError(f"lambda must be <= 0, got {self.lam}")
-        if self.rho < 0:
-            raise ValueError(f"rho must be >= 0, got {self.rho}")
-        if self.c_rho < 1:
-            raise ValueError(f"c_rho must be >= 1, got {self.c_rho}")
-        if self.lr <= 0:
-            raise ValueError(f"the dual step lr must be > 0, got {self.lr}")
+        check_range("lam", self.lam, self.lam <= 0, "<= 0 (the multiplier of a <= 0 constraint)")
+        check_range("rho", self.rho, self.rho >= 0, ">= 0 (the quadratic penalty)")
+        check_range("c_rho", self.c_rho, self.c_rho >= 1, ">= 1 (the penalty grows as rho <- c_rho * rho)")
+        check_range("lr", self.lr, self.lr > 0, "> 0 (the dual ascent step)")
 
     def surrogate(self, reward: np.ndarray | float, cost: np.ndarray | float) -> np.ndarray | float:
         """The surrogate reward for task reward `reward` and violation `cost` = Relu(g) (arrays broadcast)."""

@@ -2,12 +2,12 @@
 
 from baselines.multipliers import Multipliers
 from baselines.outer_loop import MultiplierMethod
+from suite.errors import check_range
 from suite.registry import register
 
 
 @register("reward-shaping")
 def reward_shaping(c: float = 1.0) -> MultiplierMethod:
     """Fixed penalty: surrogate r - c*Relu(g) (lam fixed at -c, rho = 0, no dual update)."""
-    if c < 0:
-        raise ValueError(f"the penalty c must be >= 0, got {c}")
+    check_range("c", c, c >= 0, ">= 0 (the fixed penalty on Relu(g))")
     return MultiplierMethod(Multipliers(lam=-c, rho=0.0, dual_update=False))

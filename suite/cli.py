@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from suite.registry import ALGORITHMS, RegistryError
+from suite.errors import unknown
+from suite.executors import EXECUTORS
+from suite.registry import ALGORITHMS
 from suite.spec import load_preset, preset_names
-from suite.store import ResultsStore
+from suite.store import ResultsStore, StoreWriteError
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -33,34 +34,57 @@ def _cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _warn(message: str) -> None:
+    print(f"icrl-bench: warning: {message}", file=sys.stderr)
+
+
+def _warn_unreadable(store: ResultsStore, benchmark: str | None) -> None:
+    for run, problem in store.unreadable(benchmark):
+        _warn(f"unreadable run {run.path}, left out: {problem}; move the folder away to recompute it")
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
+    from suite.checks import plan
     from suite.runner import run_benchmark
 
     preset = load_preset(args.preset)
-    specs = preset.expand(algos=args.algo, envs=args.env, seeds=args.seeds, resolve=ALGORITHMS.resolve)
+    planned = plan(preset, algos=args.algo, envs=args.env, seeds=args.seeds)
+    for message in planned.left_out:
+        _warn(message)
+    specs = planned.specs
     if not specs:
         print(f"nothing to run: preset `{preset.name}` has no runs for --algo {args.algo} --env {args.env}", file=sys.stderr)
         return 2
     store = ResultsStore(args.results)
     print(f"{preset.name}: {len(specs)} runs -> {store.root}/{preset.name}", file=sys.stderr)
+    imports = [m for m in args.imports if m not in ALGORITHMS.import_errors]
     summary = run_benchmark(specs, store, quiet=args.quiet, executor=args.executor, workers=args.workers,
-                            ray_address=args.ray_address, run_timeout=args.run_timeout, imports=args.imports)
+                            ray_address=args.ray_address, run_timeout=args.run_timeout, imports=imports)
     print(f"done {summary.done}, skipped (already done) {summary.skipped}, locked by another process {summary.locked}, "
-          f"interrupted {summary.interrupted + summary.not_started}, failed {len(summary.failed)}", file=sys.stderr)
+          f"interrupted {summary.interrupted + summary.not_started}, failed {len(summary.failed)}, "
+          f"unreadable {len(summary.unreadable)}", file=sys.stderr)
     if summary.failed:
         print(f"{len(summary.failed)} failed runs (traceback in each run's status.json):", file=sys.stderr)
     for spec, error in summary.failed:
         print(f"  FAILED {spec.label} {spec.env_id} seed={spec.seed} ({store.run(spec).path}): {error}", file=sys.stderr)
+    for spec, problem in summary.unreadable:
+        print(f"  UNREADABLE {spec.label} {spec.env_id} seed={spec.seed} ({store.run(spec).path}): {problem}; "
+              f"not run, nothing overwritten: move the folder away to recompute it", file=sys.stderr)
+    if summary.store_error:
+        print(f"icrl-bench: error: {summary.store_error}", file=sys.stderr)
+        return 1
     if summary.interrupted or summary.not_started:
         print("interrupted: run the same command again to resume", file=sys.stderr)
         return 130
-    return 0 if summary.ok else 1
+    return 0 if summary.ok and not planned.left_out else 1
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from reports.build import build_report
 
-    written = build_report(ResultsStore(args.results_dir), Path(args.out), benchmark=args.benchmark)
+    store = ResultsStore(args.results_dir)
+    _warn_unreadable(store, args.benchmark)
+    written = build_report(store, Path(args.out), benchmark=args.benchmark)
     for path in written:
         print(path)
     return 0
@@ -70,6 +94,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from suite.tables import iterations_frame, runs_frame
 
     store = ResultsStore(args.results_dir)
+    _warn_unreadable(store, args.benchmark)
     frame = iterations_frame(store, args.benchmark) if args.table == "iterations" else runs_frame(store, args.benchmark)
     frame.drop(columns=["params", "learner_kwargs"], errors="ignore").to_csv(args.out, index=False)
     print(f"{len(frame)} rows -> {args.out}", file=sys.stderr)
@@ -77,10 +102,19 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _positive_int(text: str) -> int:
-    value = int(text)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
     if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {value}")
     return value
+
+
+def _executor(name: str) -> str:
+    if name not in EXECUTORS:
+        raise argparse.ArgumentTypeError(str(unknown("executor", name, EXECUTORS)))
+    return name
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -94,9 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("preset")
     run.add_argument("--algo", action="append", help="only this algorithm (repeatable)")
     run.add_argument("--env", action="append", help="only this env id (repeatable)")
-    run.add_argument("--seeds", type=int, help="only the first N seeds (0..N-1)")
+    run.add_argument("--seeds", type=_positive_int, help="only the first N seeds (0..N-1)")
     run.add_argument("--results", default="results", help="results store folder (default: results)")
-    run.add_argument("--executor", choices=["serial", "process", "ray"], default="serial",
+    run.add_argument("--executor", type=_executor, default="serial",
                      help="serial (in this process, default), process (one process per run) or ray (one Ray task per run)")
     run.add_argument("--workers", type=_positive_int, help="runs at once (process: default the number of cores; "
                      "ray: CPUs of the local Ray started when no --ray-address)")
@@ -123,14 +157,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _error(exc: Exception) -> None:
+    """One line per mistake (a SpecError may hold several), each prefixed like argparse's own errors."""
+    lines = str(exc).splitlines() or [type(exc).__name__]
+    if len(lines) > 1:
+        print(f"icrl-bench: error: {len(lines)} mistakes, nothing was run:", file=sys.stderr)
+    for line in lines:
+        print(f"icrl-bench: error: {line}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     for module in args.imports:
-        importlib.import_module(module)
+        failure = ALGORITHMS.import_module(module)
+        if failure:
+            _warn(f"--import `{module}` failed: {failure}; what it registers is unavailable, everything else goes on")
     try:
         return args.func(args)
-    except (RegistryError, KeyError, TypeError, ValueError) as exc:
-        print(f"icrl-bench: error: {exc}", file=sys.stderr)
+    except StoreWriteError as exc:
+        _error(exc)
+        return 1
+    except (KeyError, TypeError, ValueError) as exc:
+        _error(exc)
         return 2
 
 

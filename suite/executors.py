@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+from suite.errors import unknown
 from suite.registry import ALGORITHMS
 from suite.runner import execute, record_failure
 from suite.spec import RunSpec
@@ -390,4 +391,4 @@ def make_executor(name: str, workers: int | None = None, ray_address: str | None
         except ImportError as exc:
             raise ValueError("the ray executor needs Ray: pip install 'icrl-bench[ray]'") from exc
         return RayExecutor(ray_address, workers, run_timeout, imports)
-    raise ValueError(f"no executor `{name}`; choose one of {', '.join(EXECUTORS)}")
+    raise unknown("executor", name, EXECUTORS)

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import MISSING, asdict, dataclass, fields
 from typing import Any
+
+_KINDS: dict[str, type | tuple[type, ...]] = {"int": int, "float": (int, float), "bool": bool}
+_KIND_NAMES = {int: "an integer", (int, float): "a number", bool: "true or false"}
 
 
 @dataclass(frozen=True)
@@ -31,8 +34,21 @@ class IterationRecord:
 
     @classmethod
     def from_dict(cls, row: dict[str, Any]) -> IterationRecord:
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in row.items() if k in names})
+        """A record from its JSON row; a missing or unknown field, or a value of the wrong type, is a ValueError."""
+        if not isinstance(row, dict):
+            raise ValueError(f"a record must be a JSON object, got {row!r}")
+        known = {f.name: f for f in fields(cls)}
+        required = [name for name, f in known.items() if f.default is MISSING]
+        missing, extra = [n for n in required if n not in row], sorted(set(row) - set(known))
+        if missing:
+            raise ValueError(f"fields {', '.join(missing)} missing (an older record schema, or edited by hand)")
+        if extra:
+            raise ValueError(f"unknown fields {', '.join(extra)} (a newer record schema, or edited by hand)")
+        for name, value in row.items():
+            kind = _KINDS[known[name].type]
+            if isinstance(value, bool) != (kind is bool) or not isinstance(value, kind):
+                raise ValueError(f"field `{name}` = {value!r} is not {_KIND_NAMES[kind]}")
+        return cls(**{k: float(v) if known[k].type == "float" else v for k, v in row.items()})
 
     def non_finite(self) -> list[str]:
         """Names of the measured fields that are NaN or infinite (the optional oracle fields excepted)."""

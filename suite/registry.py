@@ -6,7 +6,6 @@ Built-in algorithms live in `baselines/`; out-of-tree ones register through the 
 
 from __future__ import annotations
 
-import difflib
 import importlib
 import inspect
 from collections.abc import Callable, Iterator, Mapping
@@ -15,22 +14,17 @@ from importlib import metadata
 from typing import Any, Protocol
 
 from suite.context import RunContext
+from suite.errors import AlgorithmError, ParameterError, RegistryError, did_you_mean, unknown
 from suite.records import IterationRecord
 
 ENTRY_POINT_GROUP = "icrl_bench.algorithms"
+__all__ = ["ALGORITHMS", "AlgorithmError", "ParameterError", "Registry", "RegistryError", "register"]
 
 
 class Algorithm(Protocol):
     """What a registered factory returns: runs outer iterations and yields one record per iteration."""
 
     def run(self, ctx: RunContext) -> Iterator[IterationRecord]: ...
-
-
-class RegistryError(KeyError):
-    """An unknown algorithm or parameter."""
-
-    def __str__(self) -> str:
-        return str(self.args[0])
 
 
 @dataclass(frozen=True)
@@ -43,17 +37,13 @@ class AlgorithmSpec:
     summary: str
 
 
-def _did_you_mean(name: str, options: list[str]) -> str:
-    close = difflib.get_close_matches(name, options, n=1)
-    return f" Did you mean `{close[0]}`?" if close else ""
-
-
 class Registry:
     """Name -> AlgorithmSpec. Entry points are loaded lazily, on the first lookup."""
 
     def __init__(self, group: str, builtin: str | None = None) -> None:
         self._specs: dict[str, AlgorithmSpec] = {}
         self._group, self._builtin, self._loaded = group, builtin, False
+        self.import_errors: dict[str, str] = {}  # module -> "Type: message" of each out-of-tree module that failed
 
     def register(self, name: str) -> Callable[[Callable[..., Algorithm]], Callable[..., Algorithm]]:
         """Decorator: `@register("my-algo")` above a factory whose keyword arguments are its parameters."""
@@ -79,7 +69,25 @@ class Registry:
         if self._builtin:
             importlib.import_module(self._builtin)
         for ep in metadata.entry_points(group=self._group):
-            ep.load()
+            try:
+                ep.load()
+            except Exception as exc:  # a broken plugin must not take the built-in algorithms down with it
+                self.import_errors[ep.value] = f"{type(exc).__name__}: {exc}"
+
+    def import_module(self, module: str) -> str | None:
+        """Import an out-of-tree module that registers algorithms; on failure keep and return `Type: message`."""
+        try:
+            importlib.import_module(module)
+        except Exception as exc:
+            self.import_errors[module] = f"{type(exc).__name__}: {exc}"
+            return self.import_errors[module]
+        return None
+
+    def failed_imports(self) -> str:
+        """` Not loaded: module `m` failed to import: Error: ....` when some module failed, else ""."""
+        if not self.import_errors:
+            return ""
+        return " Not loaded: " + "; ".join(f"module `{m}` failed to import: {e}" for m, e in self.import_errors.items()) + "."
 
     def names(self) -> list[str]:
         self._load()
@@ -88,8 +96,8 @@ class Registry:
     def get(self, name: str) -> AlgorithmSpec:
         self._load()
         if name not in self._specs:
-            names = sorted(self._specs)
-            raise RegistryError(f"no algorithm `{name}`.{_did_you_mean(name, names)} Registered: {', '.join(names)}.")
+            error = unknown("algorithm", name, self._specs, "Registered")
+            raise RegistryError(str(error) + self.failed_imports())
         return self._specs[name]
 
     def resolve(self, name: str, params: Mapping[str, Any]) -> dict[str, Any]:
@@ -98,7 +106,7 @@ class Registry:
         valid = sorted(spec.defaults)
         for key, value in params.items():
             if key not in spec.defaults:
-                hint = _did_you_mean(key, valid)
+                hint = did_you_mean(key, valid)
                 raise RegistryError(f"`{name}` has no parameter `{key}`.{hint} Valid: {', '.join(valid) or '(none)'}.")
             default = spec.defaults[key]
             ok = default is None or isinstance(value, type(default)) or (isinstance(default, float) and isinstance(value, int))
@@ -109,8 +117,19 @@ class Registry:
                 for k, v in {**spec.defaults, **params}.items()}
 
     def make(self, name: str, **params: Any) -> Algorithm:
-        """Build the algorithm `name` with `params` over its defaults."""
-        return self.get(name).factory(**self.resolve(name, params))
+        """Build the algorithm `name` with `params` over its defaults.
+
+        A value out of range raises ParameterError (`al-rl`: parameter ...); any other failure of the factory
+        raises AlgorithmError naming the factory's module, so that a broken plugin is told apart from a bad preset.
+        """
+        spec, resolved = self.get(name), self.resolve(name, params)
+        try:
+            return spec.factory(**resolved)
+        except ParameterError as exc:
+            raise ParameterError(f"`{name}`: {exc}") from exc
+        except Exception as exc:
+            where = f"{spec.factory.__module__}.{spec.factory.__qualname__}"
+            raise AlgorithmError(f"algorithm `{name}` ({where}) failed to build: {type(exc).__name__}: {exc}") from exc
 
     def __iter__(self) -> Iterator[AlgorithmSpec]:
         return iter(self.get(n) for n in self.names())

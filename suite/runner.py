@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
+import errno
 import os
 import signal
 import sys
@@ -19,7 +20,7 @@ from suite.provenance import provenance
 from suite.records import IterationRecord
 from suite.registry import ALGORITHMS
 from suite.spec import RunSpec
-from suite.store import ResultsStore, RunDir
+from suite.store import ResultsStore, RunDir, StoreWriteError, write_failure
 
 
 def _now() -> str:
@@ -131,7 +132,11 @@ def _execute_locked(spec: RunSpec, run: RunDir, previous: dict[str, Any], progre
         status.update(status="interrupted", finished=_now(), wall_s=status["wall_s"] + time.perf_counter() - t0)
         run.write_status(status)
         raise
+    except StoreWriteError:  # the store cannot take more: stop the benchmark, the run resumes from its checkpoint
+        raise
     except Exception as exc:  # a failed run is recorded; the benchmark goes on
+        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):  # a checkpoint hit the full disk
+            raise write_failure(run.path, exc) from exc
         status.update(status="failed", error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc())
     status.update(finished=_now(), wall_s=status["wall_s"] + time.perf_counter() - t0)
     run.write_status(status)
@@ -163,10 +168,12 @@ class Summary:
     locked: int = 0
     interrupted: int = 0
     not_started: int = 0
+    unreadable: list[tuple[RunSpec, str]] = field(default_factory=list)
+    store_error: str = ""
 
     @property
     def ok(self) -> bool:
-        return not self.failed and not self.interrupted and not self.not_started
+        return not (self.failed or self.interrupted or self.not_started or self.unreadable or self.store_error)
 
     def count(self, spec: RunSpec, outcome: str, store: ResultsStore) -> None:
         """Add one run's outcome (failures take their reason from the store)."""
@@ -294,14 +301,20 @@ def run_benchmark(
     """Execute every spec that the store does not hold as done, with `executor` (serial | process | ray).
 
     Finished runs are skipped, partly finished ones resume from their checkpoint; a run that raises, turns
-    non-finite or exceeds `run_timeout` is recorded failed and the others go on.
+    non-finite or exceeds `run_timeout` is recorded failed and the others go on. A run whose folder is unreadable
+    (truncated, edited, another schema) is left alone and listed in `Summary.unreadable`. A store that cannot be
+    written raises StoreWriteError before anything runs; one that fills up stops the benchmark (`store_error`).
     """
     from suite.executors import StopFlag, make_executor
 
     summary = Summary()
+    store.check_writable()
     pending = []
     for spec in specs:
-        if store.run(spec).status()["status"] == "done":
+        problem = store.run(spec).problem()
+        if problem:
+            summary.unreadable.append((spec, problem))
+        elif store.run(spec).status()["status"] == "done":
             summary.skipped += 1
         else:
             pending.append(spec)
@@ -318,6 +331,8 @@ def run_benchmark(
         with _graceful_sigint(stop, display):
             if pending:
                 runner.run(pending, store, display.started, display.progress, finished, stop)
+    except StoreWriteError as exc:
+        summary.store_error = str(exc)
     finally:
         display.close()
         stop.remove()

@@ -12,10 +12,31 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from suite.errors import SpecError, did_you_mean, unknown
+
+
+def check_seed(seed: object) -> None:
+    """A seed is an integer >= 0 (numpy and SB3 reject negative ones)."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+
+
+def _check_count(name: str, value: object, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"budget.{name} must be an integer >= {minimum}, got {value!r}")
+
+
+def _divisor_below(n: int, limit: int) -> int:
+    """The largest divisor of `n` that is <= `limit` (a suggestion for eval_every)."""
+    return next(d for d in range(min(limit, n), 0, -1) if n % d == 0)
+
 
 @dataclass(frozen=True)
 class Budget:
-    """How much one run may compute: K outer iterations of `steps_per_iter` learner steps each."""
+    """How much one run may compute: K outer iterations of `steps_per_iter` learner steps each.
+
+    `eval_every` (0: no learning curve) must divide `steps_per_iter`, so that a curve point falls on each iteration's end.
+    """
 
     iterations: int
     steps_per_iter: int = 0
@@ -23,10 +44,15 @@ class Budget:
     eval_every: int = 0
 
     def __post_init__(self) -> None:
-        if self.iterations < 1:
-            raise ValueError(f"budget.iterations must be >= 1, got {self.iterations}")
-        if self.steps_per_iter < 0 or self.eval_episodes < 1 or self.eval_every < 0:
-            raise ValueError(f"invalid budget {self}")
+        _check_count("iterations", self.iterations, 1)
+        _check_count("steps_per_iter", self.steps_per_iter, 0)
+        _check_count("eval_episodes", self.eval_episodes, 1)
+        _check_count("eval_every", self.eval_every, 0)
+        steps, every = self.steps_per_iter, self.eval_every
+        if every and steps % every:
+            hint = _divisor_below(steps, every)
+            raise ValueError(f"budget.eval_every = {every} does not divide budget.steps_per_iter = {steps}: curve points "
+                             f"must fall on every iteration's end; use a divisor of {steps} (e.g. {hint}) or 0 for no curve")
 
 
 @dataclass(frozen=True)
@@ -42,6 +68,11 @@ class RunSpec:
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)
     learner: str = "policy-iteration"
     learner_kwargs: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        check_seed(self.seed)
+        if not isinstance(self.budget, Budget):
+            raise TypeError(f"budget must be a Budget, got {self.budget!r}")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -65,12 +96,39 @@ class RunSpec:
 
 @dataclass(frozen=True)
 class Preset:
-    """A named benchmark: experiments (an env x algorithm grid x budget each) run over seeds."""
+    """A named benchmark: experiments (an env x algorithm grid x budget each) run over seeds.
+
+    `origins[i]` says where experiment i was written (file and position), for messages about it.
+    """
 
     name: str
     description: str
     seeds: tuple[int, ...]
     experiments: tuple[Mapping[str, Any], ...]
+    origins: tuple[str, ...] = ()
+
+    def algorithms(self) -> list[str]:
+        """The algorithm names the preset uses."""
+        return sorted({algo["name"] for exp in self.experiments for algo in exp.get("algo", [])})
+
+    def env_ids(self) -> list[str]:
+        return sorted({exp["env"] for exp in self.experiments})
+
+    def where(self, i: int, j: int | None = None) -> str:
+        """`preset file x.toml, [[experiment]] 2 (env ...)`, and `, [[experiment.algo]] 1 (`name`)` for algorithm j."""
+        text = self.origins[i] if i < len(self.origins) else f"preset `{self.name}`, [[experiment]] {i + 1}"
+        if j is not None:
+            text += f", [[experiment.algo]] {j + 1} (`{self.experiments[i]['algo'][j]['name']}`)"
+        return text
+
+    def locate(self, spec: RunSpec) -> str:
+        """Where in the preset the algorithm entry that produced `spec` was written."""
+        for i, exp in enumerate(self.experiments):
+            same = exp["env"] == spec.env_id and exp.get("learner", "policy-iteration") == spec.learner
+            for j, algo in enumerate(exp.get("algo", [])):
+                if same and algo["name"] == spec.algo and Budget(**exp.get("budget", {})) == spec.budget:
+                    return self.where(i, j)
+        return f"preset `{self.name}`"
 
     def expand(
         self,
@@ -81,21 +139,25 @@ class Preset:
     ) -> list[RunSpec]:
         """All RunSpecs, filtered by algorithm names and env ids; `seeds` keeps the first N seeds.
 
-        `resolve(name, params)` fills an algorithm's defaults and rejects unknown parameters (the registry's).
+        `resolve(name, params)` fills an algorithm's defaults and rejects unknown parameters (the registry's);
+        what it rejects is raised as a SpecError that says where in the preset the parameters were written.
         """
         chosen_seeds = self.seeds if seeds is None else tuple(range(seeds))
         specs = []
-        for exp in self.experiments:
+        for i, exp in enumerate(self.experiments):
             env_id = exp["env"]
             if envs and env_id not in envs:
                 continue
             budget = Budget(**exp.get("budget", {}))
-            for algo in exp.get("algo", []):
+            for j, algo in enumerate(exp.get("algo", [])):
                 name = algo["name"]
                 if algos and name not in algos:
                     continue
                 for params in _grid(algo.get("params", {}), algo.get("grid", {})):
-                    resolved = resolve(name, params) if resolve else params
+                    try:
+                        resolved = resolve(name, params) if resolve else params
+                    except (KeyError, TypeError, ValueError) as exc:
+                        raise SpecError(f"{self.where(i, j)}: {exc}") from exc
                     for seed in chosen_seeds:
                         specs.append(RunSpec(
                             benchmark=self.name, algo=name, params=resolved, env_id=env_id, seed=seed, budget=budget,
@@ -121,30 +183,135 @@ def preset_names() -> list[str]:
     return sorted(p.name.removesuffix(".toml") for p in resources.files("suite.presets").iterdir() if p.name.endswith(".toml"))
 
 
-def load_preset(name_or_path: str) -> Preset:
-    """A shipped preset by name, or a TOML file by path; `include = [...]` pulls in other presets' experiments."""
-    path = Path(name_or_path)
-    if path.suffix == ".toml" and path.exists():
-        text, name = path.read_text(), path.stem
-    else:
-        names = preset_names()
-        if name_or_path not in names:
-            import difflib
+_KINDS = {str: "a string", int: "an integer", list: "an array", dict: "a table"}
+_TOP = {"description": str, "seeds": (int, list), "experiment": list, "include": list}
+_EXPERIMENT = {"env": str, "learner": str, "budget": dict, "env_kwargs": dict, "learner_kwargs": dict, "algo": list}
+_BUDGET = {"iterations": int, "steps_per_iter": int, "eval_episodes": int, "eval_every": int}
+_ALGO = {"name": str, "params": dict, "grid": dict, "learner_kwargs": dict}
 
-            close = difflib.get_close_matches(name_or_path, names, n=1)
-            hint = f" Did you mean `{close[0]}`?" if close else ""
-            raise KeyError(f"no preset `{name_or_path}`.{hint} Shipped presets: {', '.join(names)}; or a .toml path.")
-        text, name = (resources.files("suite.presets") / f"{name_or_path}.toml").read_text(), name_or_path
-    data = tomllib.loads(text)
-    unknown = set(data) - {"description", "seeds", "experiment", "include"}
-    if unknown:
-        raise KeyError(f"preset `{name}`: unknown keys {sorted(unknown)}; valid: description, seeds, experiment, include")
-    experiments = [exp for inc in data.get("include", []) for exp in load_preset(inc).experiments]
-    experiments += data.get("experiment", [])
-    seeds = data.get("seeds", 3)
+
+def _check_table(table: object, schema: Mapping[str, type | tuple[type, ...]], required: Sequence[str], where: str) -> None:
+    """Every key known, of its type (a bool is no integer), the required ones present; else a SpecError at `where`."""
+    if not isinstance(table, dict):
+        raise SpecError(f"{where}: must be a table, got {table!r}")
+    for key, value in table.items():
+        if key not in schema:
+            valid = ", ".join(sorted(schema))
+            raise SpecError(f"{where}: unknown key `{key}`.{did_you_mean(key, schema)} Valid: {valid}.")
+        kinds = schema[key] if isinstance(schema[key], tuple) else (schema[key],)
+        if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
+            wanted = " or ".join(_KINDS[k] for k in kinds)
+            raise SpecError(f"{where}: `{key}` must be {wanted}, got {value!r}")
+    for key in required:
+        if key not in table:
+            raise SpecError(f"{where}: missing `{key}` (required)")
+
+
+def _check_env_id(env_id: str, where: str) -> None:
+    """A preset is data: `module:Env-v0` would make Gymnasium import `module`, so it is refused."""
+    if ":" in env_id:
+        module = env_id.split(":")[0]
+        raise SpecError(f"{where}: env `{env_id}` names a module to import (`{module}`); a preset is data and imports no "
+                        f"code: register the env in a module given to `icrl-bench --import {module}` and use its plain id")
+
+
+def _check_algo(algo: object, where: str) -> None:
+    _check_table(algo, _ALGO, ["name"], where)
+    assert isinstance(algo, dict)
+    where = f"{where} (`{algo['name']}`)"
+    for key, values in algo.get("grid", {}).items():
+        if not isinstance(values, list) or not values:
+            raise SpecError(f"{where}: grid `{key}` must be a non-empty array of values, got {values!r}")
+        if key in algo.get("params", {}):
+            raise SpecError(f"{where}: `{key}` is in both params and grid; keep it in one")
+
+
+def _check_experiment(exp: object, where: str) -> None:
+    _check_table(exp, _EXPERIMENT, ["env", "algo"], where)
+    assert isinstance(exp, dict)
+    where = f"{where} (env {exp['env']})"
+    _check_env_id(exp["env"], where)
+    budget = exp.get("budget", {})
+    _check_table(budget, _BUDGET, ["iterations"], f"{where}, budget")
+    try:
+        Budget(**budget)
+    except ValueError as exc:
+        raise SpecError(f"{where}: {exc}") from exc
+    if not exp["algo"]:
+        raise SpecError(f"{where}: no [[experiment.algo]] entries; add at least one (name = \"al-rl\", say)")
+    for j, algo in enumerate(exp["algo"]):
+        _check_algo(algo, f"{where}, [[experiment.algo]] {j + 1}")
+
+
+def _seeds(value: int | list[Any], where: str) -> tuple[int, ...]:
+    """`seeds = N` (0..N-1) or an explicit list of distinct seeds."""
+    if isinstance(value, int):
+        if value < 1:
+            raise SpecError(f"{where}: `seeds` = {value} must be >= 1 (the number of seeds) or a list of seeds")
+        return tuple(range(value))
+    try:
+        for seed in value:
+            check_seed(seed)
+    except ValueError as exc:
+        raise SpecError(f"{where}: `seeds`: every {exc}") from exc
+    if not value or len(set(value)) != len(value):
+        raise SpecError(f"{where}: `seeds` = {value!r} must be a non-empty list of distinct seeds")
+    return tuple(value)
+
+
+def _read(name_or_path: str) -> tuple[str, str, Path | None]:
+    """(text, name, path) of a preset file, or of a shipped preset (path None)."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or len(path.parts) > 1:
+        if not path.is_file():
+            raise SpecError(f"preset file `{name_or_path}` does not exist ({path.resolve()} is no file); "
+                            f"shipped presets: {', '.join(preset_names())}")
+        try:
+            return path.read_text(encoding="utf-8"), path.stem, path
+        except (OSError, UnicodeDecodeError) as exc:
+            raise SpecError(f"preset file {path}: cannot be read: {exc}") from exc
+    names = preset_names()
+    if name_or_path not in names:
+        raise unknown("preset", name_or_path, names, "Shipped presets (or give a .toml path)")
+    return (resources.files("suite.presets") / f"{name_or_path}.toml").read_text(), name_or_path, None
+
+
+def load_preset(name_or_path: str, _including: tuple[str, ...] = ()) -> Preset:
+    """A shipped preset by name, or a TOML file by path; `include = [...]` pulls in other presets' experiments.
+
+    A preset is data: it is parsed with tomllib and checked against the schema (unknown keys are errors at every
+    level), and nothing in it is imported or run. Included paths are relative to the including file.
+    """
+    text, name, path = _read(name_or_path)
+    source = f"preset file {path}" if path else f"preset `{name}`"
+    key = str(path.resolve()) if path else name
+    if key in _including:
+        raise SpecError(f"{source} includes itself: {' -> '.join([*_including, key])}; remove one `include`")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"{source}: not valid TOML: {exc}") from exc
+    _check_table(data, _TOP, [], source)
+    experiments, origins = [], []
+    for inc in data.get("include", []):
+        if not isinstance(inc, str):
+            raise SpecError(f"{source}: `include` entries must be preset names or .toml paths, got {inc!r}")
+        target = str(path.parent / inc) if path and inc.endswith(".toml") else inc
+        try:
+            included = load_preset(target, (*_including, key))
+        except (KeyError, ValueError) as exc:
+            raise SpecError(f"{source}: include `{inc}`: {exc}") from exc
+        experiments += included.experiments
+        origins += included.origins
+    for i, exp in enumerate(data.get("experiment", [])):
+        where = f"{source}, [[experiment]] {i + 1}"
+        _check_experiment(exp, where)
+        experiments.append(exp)
+        origins.append(f"{where} (env {exp['env']})")
     return Preset(
         name=name,
         description=data.get("description", ""),
-        seeds=tuple(range(seeds)) if isinstance(seeds, int) else tuple(seeds),
+        seeds=_seeds(data.get("seeds", 3), source),
         experiments=tuple(experiments),
+        origins=tuple(origins),
     )

@@ -6,11 +6,16 @@
                                status.json         running | done | failed, error, provenance, times
                                rollout.jsonl       the final policy's first eval episode (deep learners)
                                checkpoint/         the algorithm's resumable state
+
+status.json carries the store's `schema` number (a run without one predates it and reads as schema 1). A run whose
+files do not parse, do not match their schema or their folder's hash is unreadable: reported, never reported on.
 """
 
 from __future__ import annotations
 
+import errno
 import fcntl
+import glob
 import json
 import os
 import tempfile
@@ -24,20 +29,52 @@ from suite.spec import RunSpec
 
 ROLLOUT_FILE = "rollout.jsonl"
 """Beside the records: one row per step of the final policy's first evaluation episode (the v_x(t) figure)."""
+STORE_SCHEMA = 1
+"""The layout of a run folder and its records; bumped when a change makes old runs unreadable."""
+_STATUSES = {"new", "running", "done", "failed", "interrupted"}
+_NO_PERMISSION = "no permission: fix the folder's permissions"
+_HINTS = {errno.ENOSPC: "the disk is full: free space on it", errno.EDQUOT: "the disk quota is used up: free space",
+          errno.EACCES: _NO_PERMISSION, errno.EPERM: _NO_PERMISSION, errno.EROFS: "the filesystem is read-only",
+          errno.ENOTDIR: "a file stands where a folder is needed"}
+
+
+class StoreWriteError(OSError):
+    """A file could not be written (full disk, no permission): the command stops; what was written before is kept."""
+
+    def __str__(self) -> str:
+        return str(self.strerror)
+
+
+class CorruptRun(ValueError):
+    """A run folder whose files do not parse or do not match the schema (truncated, edited by hand, older schema)."""
+
+
+def write_failure(path: Path, exc: OSError) -> StoreWriteError:
+    """The error for a failed write of `path`: the reason and how to go on (or `exc` itself if it is one already)."""
+    if isinstance(exc, StoreWriteError):
+        return exc
+    hint = _HINTS.get(exc.errno or 0, "check the disk and the folder")
+    return StoreWriteError(exc.errno, f"cannot write {path}: {exc.strerror or exc} ({hint}, or choose another folder); "
+                                      f"everything written before is kept: run the same command again to go on")
 
 
 def atomic_write(path: Path, text: str) -> None:
-    """Write to a temporary file beside `path`, fsync, then rename: a crash leaves the old file or the new one."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    """Write to a temporary file beside `path`, fsync, then rename: a crash or a full disk leaves the old file intact."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    except OSError as exc:
+        raise write_failure(path, exc) from exc
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise write_failure(path, exc) from exc
         raise
 
 
@@ -45,8 +82,36 @@ def _jsonl(rows: list[dict[str, Any]]) -> str:
     return "".join(json.dumps(r, allow_nan=True) + "\n" for r in rows)
 
 
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CorruptRun(f"{path.name}: cannot be read: {exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise CorruptRun(f"{path.name}: not valid JSON at line {exc.lineno}, column {exc.colno} ({exc.msg}): truncated "
+                         f"or edited by hand") from exc
+
+
 def _read_jsonl(path: Path) -> list[dict[str, Any]]:
-    return [json.loads(line) for line in path.read_text().splitlines() if line] if path.exists() else []
+    """The rows of a JSON-lines file ([] if there is none); a line that does not parse raises CorruptRun."""
+    if not path.exists():
+        return []
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CorruptRun(f"{path.name}: cannot be read: {exc}") from exc
+    rows = []
+    for n, line in enumerate(lines, 1):
+        if not line:
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise CorruptRun(f"{path.name} line {n}: not valid JSON ({exc.msg}): truncated or edited by hand") from exc
+        if not isinstance(row, dict):
+            raise CorruptRun(f"{path.name} line {n}: a row must be a JSON object, got {line[:40]}")
+        rows.append(row)
+    return rows
 
 
 class RunDir:
@@ -60,20 +125,38 @@ class RunDir:
         return self.path / "checkpoint"
 
     def spec(self) -> RunSpec:
-        return RunSpec.from_dict(json.loads((self.path / "spec.json").read_text()))
+        data = _read_json(self.path / "spec.json")
+        try:
+            return RunSpec.from_dict(data)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CorruptRun(f"spec.json: not a run spec ({type(exc).__name__}: {exc})") from exc
 
     def write_spec(self, spec: RunSpec) -> None:
         atomic_write(self.path / "spec.json", json.dumps(spec.to_dict(), indent=2, sort_keys=True))
 
     def status(self) -> dict[str, Any]:
         p = self.path / "status.json"
-        return json.loads(p.read_text()) if p.exists() else {"status": "new"}
+        status = _read_json(p) if p.exists() else {"status": "new"}
+        if not isinstance(status, dict) or status.get("status") not in _STATUSES:
+            raise CorruptRun(f"status.json: `status` must be one of {', '.join(sorted(_STATUSES))}; it reads {status!r:.80}")
+        schema = status.get("schema", 1)
+        if schema != STORE_SCHEMA:
+            age = "an older" if isinstance(schema, int) and schema < STORE_SCHEMA else "a newer (or unknown)"
+            raise CorruptRun(f"status.json: written with {age} store schema ({schema!r}); this icrl-bench reads schema "
+                             f"{STORE_SCHEMA}: report it with the icrl-bench that wrote it, or recompute it")
+        return status
 
     def write_status(self, status: dict[str, Any]) -> None:
-        atomic_write(self.path / "status.json", json.dumps(status, indent=2, sort_keys=True))
+        atomic_write(self.path / "status.json", json.dumps({**status, "schema": STORE_SCHEMA}, indent=2, sort_keys=True))
 
     def records(self) -> list[IterationRecord]:
-        return [IterationRecord.from_dict(r) for r in _read_jsonl(self.path / "iterations.jsonl")]
+        records = []
+        for n, row in enumerate(_read_jsonl(self.path / "iterations.jsonl"), 1):
+            try:
+                records.append(IterationRecord.from_dict(row))
+            except ValueError as exc:
+                raise CorruptRun(f"iterations.jsonl line {n}: {exc}") from exc
+        return records
 
     def write_records(self, records: list[IterationRecord]) -> None:
         atomic_write(self.path / "iterations.jsonl", _jsonl([r.to_dict() for r in records]))
@@ -84,11 +167,36 @@ class RunDir:
     def write_curve(self, rows: list[dict[str, Any]]) -> None:
         atomic_write(self.path / "curve.jsonl", _jsonl(rows))
 
+    def problem(self) -> str | None:
+        """Why this run cannot be read or reported (each file parsed and checked against the schema), or None."""
+        if not (self.path / "spec.json").exists():  # not started yet (at most its lock file is there)
+            return None
+        try:
+            spec, status, records = self.spec(), self.status(), self.records()
+            self.curve()
+            _read_jsonl(self.path / ROLLOUT_FILE)
+        except CorruptRun as exc:
+            return str(exc)
+        if spec.run_id != self.path.name:
+            return (f"spec.json: its spec hashes to {spec.run_id}, not to its folder name {self.path.name} "
+                    f"(edited by hand, or moved)")
+        for n, record in enumerate(records):
+            if record.k != n:
+                return f"iterations.jsonl line {n + 1}: k = {record.k}, expected {n} (iterations 0, 1, ... in order)"
+        if len(records) > spec.budget.iterations or (status["status"] == "done" and len(records) != spec.budget.iterations):
+            return (f"iterations.jsonl: holds {len(records)} of the run's {spec.budget.iterations} iterations, "
+                    f"but status.json says `{status['status']}`")
+        return None
+
     @contextmanager
     def lock(self) -> Iterator[bool]:
         """An exclusive, non-blocking lock on the run: yields False when another process holds it."""
-        self.path.mkdir(parents=True, exist_ok=True)
-        with open(self.path / ".lock", "w") as f:
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+            lock_file = open(self.path / ".lock", "w")
+        except OSError as exc:
+            raise write_failure(self.path / ".lock", exc) from exc
+        with lock_file as f:
             try:
                 fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -109,11 +217,24 @@ class ResultsStore:
     def run(self, spec: RunSpec) -> RunDir:
         return RunDir(self.root / spec.benchmark / spec.run_id)
 
-    def runs(self, benchmark: str | None = None) -> Iterator[RunDir]:
-        """Every run folder that holds a spec, optionally of one benchmark only."""
-        pattern = f"{benchmark}/*/spec.json" if benchmark else "*/*/spec.json"
+    def _folders(self, benchmark: str | None) -> Iterator[RunDir]:
+        pattern = f"{glob.escape(benchmark)}/*/spec.json" if benchmark else "*/*/spec.json"
         for spec_file in sorted(self.root.glob(pattern)):
             yield RunDir(spec_file.parent)
+
+    def runs(self, benchmark: str | None = None) -> Iterator[RunDir]:
+        """Every readable run folder (see `unreadable`), optionally of one benchmark only."""
+        return (run for run in self._folders(benchmark) if run.problem() is None)
+
+    def unreadable(self, benchmark: str | None = None) -> list[tuple[RunDir, str]]:
+        """The run folders left out of `runs`, each with the reason: truncated, edited by hand, another schema."""
+        return [(run, problem) for run in self._folders(benchmark) if (problem := run.problem()) is not None]
+
+    def check_writable(self) -> None:
+        """Raise StoreWriteError now, before any run starts, if the store's folder cannot be written."""
+        probe = self.root / ".write-test"
+        atomic_write(probe, "")
+        probe.unlink()
 
     def benchmarks(self) -> list[str]:
         return sorted({r.path.parent.name for r in self.runs()})

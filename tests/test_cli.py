@@ -41,7 +41,7 @@ def test_errors_are_clear_and_exit_2(tmp_path, capsys):
     assert main(["run", "tabulr", "--results", str(tmp_path)]) == 2
     assert "Did you mean `tabular`?" in capsys.readouterr().err
     assert main(["run", "tabular", "--algo", "nope", "--results", str(tmp_path)]) == 2
-    assert "nothing to run" in capsys.readouterr().err
+    assert "--algo `nope` is not in preset `tabular`. Its algorithms: al-rl," in capsys.readouterr().err
 
 
 def test_import_registers_an_out_of_tree_algorithm(tmp_path, monkeypatch, capsys):

@@ -32,9 +32,9 @@ def test_mistyped_values_are_rejected_and_ints_widen_to_floats():
 
 
 def test_invalid_values_fail_in_the_factory():
-    with pytest.raises(ValueError, match="rho0 > 0"):
+    with pytest.raises(ValueError, match=re.escape("`al-rl`: parameter `rho0` = 0.0 is out of range: it must be > 0")):
         ALGORITHMS.make("al-rl", rho0=0.0)
-    with pytest.raises(ValueError, match="c_rho must be >= 1"):
+    with pytest.raises(ValueError, match=re.escape("`al-rl`: parameter `c_rho` = 0.5 is out of range: it must be >= 1")):
         ALGORITHMS.make("al-rl", c_rho=0.5)
 
 

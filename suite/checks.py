@@ -1,0 +1,102 @@
+"""What `icrl-bench run` checks before it trains anything, so that a mistake costs seconds, not a benchmark.
+
+A mistake in the preset or on the command line (a name, a parameter, an env or learner that does not fit) is a
+SpecError listing every such mistake: nothing runs. Out-of-tree code that fails (a module that does not import,
+a factory that raises) leaves out only the runs that need it, with the module and the error; the rest runs.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from suite.errors import AlgorithmError, SpecError, did_you_mean
+from suite.registry import ALGORITHMS
+from suite.spec import Preset, RunSpec
+
+
+@dataclass
+class Plan:
+    """The runs to start, and one message per algorithm left out because its out-of-tree code failed."""
+
+    specs: list[RunSpec]
+    left_out: list[str] = field(default_factory=list)
+
+
+def _check_filters(preset: Preset, algos: Sequence[str] | None, envs: Sequence[str] | None) -> None:
+    filters = (("--algo", "algorithms", algos, preset.algorithms()), ("--env", "envs", envs, preset.env_ids()))
+    for flag, kind, asked, present in filters:
+        for name in asked or []:
+            if name not in present:
+                raise SpecError(f"{flag} `{name}` is not in preset `{preset.name}`.{did_you_mean(name, present)} "
+                                f"Its {kind}: {', '.join(present)}.")
+
+
+def _json_key(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, default=str)
+
+
+def plan(preset: Preset, algos: Sequence[str] | None = None, envs: Sequence[str] | None = None,
+         seeds: int | None = None) -> Plan:
+    """The preset's runs after every check (names, parameters, env and learner, each distinct setting built once)."""
+    _check_filters(preset, algos, envs)
+    registered = set(ALGORITHMS.names())
+    missing = [name for name in preset.algorithms() if name not in registered and (not algos or name in algos)]
+    left_out: list[str] = []
+    if missing and not ALGORITHMS.import_errors:
+        raise SpecError("\n".join(f"preset `{preset.name}`: {_error(name)}" for name in missing))
+    left_out += [f"algorithm `{name}` left out: {_error(name)}" for name in missing]
+    wanted = [name for name in (algos or preset.algorithms()) if name not in missing]
+    specs = preset.expand(algos=wanted, envs=envs, seeds=seeds, resolve=ALGORITHMS.resolve) if wanted else []
+    problems: list[str] = []
+    broken: set[str] = set()
+    built: dict[str, Any] = {}
+    for spec in specs:
+        key = _json_key([spec.algo, spec.params])
+        if key in built or spec.algo in broken:
+            continue
+        try:
+            built[key] = ALGORITHMS.make(spec.algo, **spec.params)
+        except AlgorithmError as exc:
+            broken.add(spec.algo)
+            left_out.append(f"algorithm `{spec.algo}` left out: {exc}")
+        except (KeyError, TypeError, ValueError) as exc:
+            built[key] = None
+            problems.append(f"{preset.locate(spec)}: {exc}")
+    specs = [s for s in specs if s.algo not in broken]
+    problems += _check_solvers(preset, specs, built)
+    if problems:
+        raise SpecError("\n".join(dict.fromkeys(problems)))
+    return Plan(specs, left_out)
+
+
+def _error(name: str) -> str:
+    try:
+        ALGORITHMS.get(name)
+    except KeyError as exc:
+        return str(exc)
+    return ""
+
+
+def _check_solvers(preset: Preset, specs: list[RunSpec], built: dict[str, Any]) -> list[str]:
+    """Build the env and inner solver of each distinct setting of a built-in outer loop once (see `check_solver`)."""
+    from baselines.outer_loop import MultiplierMethod
+    from baselines.solver import check_solver
+
+    problems, seen = [], set()
+    for spec in specs:
+        algorithm = built.get(_json_key([spec.algo, spec.params]))
+        if not isinstance(algorithm, MultiplierMethod):
+            continue
+        key = _json_key([spec.env_id, spec.env_kwargs, spec.learner, spec.learner_kwargs, algorithm.safety_layer])
+        if key in seen:
+            continue
+        seen.add(key)
+        try:
+            check_solver(spec, algorithm.safety_layer)
+        except Exception as exc:  # whatever the env or the learner rejects, said before any training
+            ours = isinstance(exc, KeyError | TypeError | ValueError)
+            problems.append(f"{preset.locate(spec)}: {exc if ours else f'{type(exc).__name__}: {exc}'}")
+    return problems
