@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import shlex
 import time
 from pathlib import Path
 
@@ -85,9 +86,10 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None) -
     """
     t0 = time.perf_counter()
     out = Path(out)
-    runs = runs_frame(store, benchmark)
+    runs, unreadable = runs_frame(store, benchmark), store.unreadable(benchmark)
     if runs.empty:
-        raise ValueError(f"no runs found in {store.root}" + (f" for benchmark `{benchmark}`" if benchmark else ""))
+        left = f" ({len(unreadable)} unreadable: {unreadable[0][1]})" if unreadable else ""
+        raise ValueError(f"no readable runs in {store.root}" + (f" for benchmark `{benchmark}`" if benchmark else "") + left)
     iters = iterations_frame(store, benchmark)
     steps = total_env_steps(iters)
     runs = runs.assign(total_env_steps=runs.run_id.map(steps))
@@ -116,10 +118,12 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None) -
                                                           if len(improvements) else improvements)),
             figures=extra))
     me = report_provenance()
-    built = [("built", f"{me['date']} by: icrl-bench report {store.root} --out {out}"
-                       f"{' --benchmark ' + benchmark if benchmark else ''} (icrl-bench {me['icrl_bench']}, "
+    flags = ["--benchmark", benchmark] if benchmark else []
+    command = shlex.join(["icrl-bench", "report", str(store.root), "--out", str(out), *flags])  # safe to paste
+    built = [("built", f"{me['date']} by: {command} (icrl-bench {me['icrl_bench']}, "
                        f"commit {me['commit']}) in {time.perf_counter() - t0:.1f} s"),
              ("regenerate", "never edit by hand: rerun the command above on the same results store")]
+    built += [("left out", f"unreadable run {run.path.relative_to(store.root)}: {problem}") for run, problem in unreadable]
     report = Report("icrl-bench leaderboard", built, METHOD, sections)
     md, page = out / "leaderboard.md", out / "index.html"
     atomic_write(md, markdown(report, out))

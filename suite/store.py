@@ -138,7 +138,8 @@ class RunDir:
         p = self.path / "status.json"
         status = _read_json(p) if p.exists() else {"status": "new"}
         if not isinstance(status, dict) or status.get("status") not in _STATUSES:
-            raise CorruptRun(f"status.json: `status` must be one of {', '.join(sorted(_STATUSES))}; it reads {status!r:.80}")
+            found = status.get("status") if isinstance(status, dict) else status
+            raise CorruptRun(f"status.json: `status` must be one of {', '.join(sorted(_STATUSES))}, not {found!r:.60}")
         schema = status.get("schema", 1)
         if schema != STORE_SCHEMA:
             age = "an older" if isinstance(schema, int) and schema < STORE_SCHEMA else "a newer (or unknown)"

@@ -1,0 +1,281 @@
+"""Every mistake in a preset or on the command line: one clear message, said before anything runs, nothing lost."""
+
+from __future__ import annotations
+
+import re
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+from conftest import TINY_PRESET, snapshot
+
+from suite.checks import plan
+from suite.cli import main
+from suite.registry import ALGORITHMS
+from suite.spec import load_preset
+
+
+def _preset(tmp_path: Path, body: str, name: str = "mine") -> Path:
+    path = tmp_path / f"{name}.toml"
+    path.write_text(textwrap.dedent(body))
+    return path
+
+
+def _grid(algo: str = 'name = "al-rl"', experiment: str = "", budget: str = "iterations = 2", top: str = "seeds = 1") -> str:
+    """A one-experiment preset on the grid with the given lines spliced in."""
+    head = f"{top}\n[[experiment]]\nenv = \"icrl/Grid-v0\"\nbudget = {{ {budget} }}\n{experiment}\n"
+    return f"{head}[[experiment.algo]]\n{algo}\n"
+
+
+def _refused(finished: Path, argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    """Run the command against the finished store: it must exit 2 and leave every stored file as it was."""
+    before = snapshot(finished)
+    assert main([*argv, "--results", str(finished), "--quiet"]) == 2
+    assert snapshot(finished) == before
+    return capsys.readouterr().err
+
+
+# unknown names: the closest match and every valid choice
+
+
+def test_unknown_algorithm_in_a_preset(tmp_path, finished, capsys):
+    err = _refused(finished, ["run", str(_preset(tmp_path, _grid('name = "al_rl"')))], capsys)
+    assert "icrl-bench: error: preset `mine`: no algorithm `al_rl`. Did you mean `al-rl`? Registered: al-rl, " in err
+
+
+def test_unknown_env_in_a_preset(tmp_path, finished, capsys):
+    body = _grid().replace("icrl/Grid-v0", "icrl/Grd-v0")
+    err = _refused(finished, ["run", str(_preset(tmp_path, body))], capsys)
+    assert "(env icrl/Grd-v0), [[experiment.algo]] 1 (`al-rl`): no env `icrl/Grd-v0`. Did you mean `icrl/Grid-v0`? " \
+           "The suite's: icrl/Grid-v0, icrl/LinearSystem-v0" in err
+
+
+def test_unknown_preset(finished, capsys):
+    err = _refused(finished, ["run", "tabulr"], capsys)
+    assert "icrl-bench: error: no preset `tabulr`. Did you mean `tabular`? Shipped presets (or give a .toml path): " in err
+
+
+def test_missing_preset_file(tmp_path, finished, capsys):
+    err = _refused(finished, ["run", str(tmp_path / "nope.toml")], capsys)
+    assert f"preset file `{tmp_path / 'nope.toml'}` does not exist" in err and "shipped presets: cheetah," in err
+
+
+def test_unknown_executor(finished, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["run", "tabular", "--executor", "proces", "--results", str(finished)])
+    assert exit_.value.code == 2
+    assert "argument --executor: no executor `proces`. Did you mean `process`? Valid: process, ray, serial." in \
+        capsys.readouterr().err
+
+
+def test_unknown_learner_and_learner_option(tmp_path, finished, capsys):
+    err = _refused(finished, ["run", str(_preset(tmp_path, _grid(experiment='learner = "DDGP"')))], capsys)
+    assert "no learner `DDGP`. Did you mean `DDPG`? Known: policy-iteration, A2C," in err
+    body = _grid(experiment='learner = "PPO"\nlearner_kwargs = { learning_rat = 0.1 }')
+    err = _refused(finished, ["run", str(_preset(tmp_path, body))], capsys)
+    assert "learner `PPO` has no option `learning_rat` (in learner_kwargs). Did you mean `learning_rate`? Valid: " in err
+
+
+def test_unknown_cli_filters(finished, capsys):
+    err = _refused(finished, ["run", "tabular", "--algo", "al_rl"], capsys)
+    assert "--algo `al_rl` is not in preset `tabular`. Did you mean `al-rl`? Its algorithms: al-rl, lagrangian," in err
+    err = _refused(finished, ["run", "tabular", "--env", "icrl/Grid-v1"], capsys)
+    assert "--env `icrl/Grid-v1` is not in preset `tabular`. Did you mean `icrl/Grid-v0`? Its envs: icrl/Grid-v0." in err
+
+
+# parameters out of range or of the wrong type: which parameter, what value, what is allowed
+
+PARAMETERS = [
+    ('name = "al-rl"\nparams = { rho0 = -1.0 }', "`al-rl`: parameter `rho0` = -1.0 is out of range: it must be > 0"),
+    ('name = "al-rl"\nparams = { c_rho = 0.5 }', "`al-rl`: parameter `c_rho` = 0.5 is out of range: it must be >= 1"),
+    ('name = "lagrangian"\nparams = { lr = 0.0 }', "`lagrangian`: parameter `lr` = 0.0 is out of range: it must be > 0"),
+    ('name = "reward-shaping"\nparams = {c = -2}', "`reward-shaping`: parameter `c` = -2.0 is out of range: it must be >= 0"),
+    ('name = "al-rl"\nparams = { rho0 = "big" }', "`al-rl`: parameter `rho0` takes float (default 1.0), got 'big'"),
+    ('name = "al-rl"\nparams = { rho0 = true }', "`al-rl`: parameter `rho0` takes float (default 1.0), got True"),
+    ('name = "al-rl"\nparams = {rho_0 = 1}', "`al-rl` has no parameter `rho_0`. Did you mean `rho0`? Valid: c_rho, lr, rho0"),
+    ('name = "al-rl"\ngrid = { lr = [0.1, -0.1] }', "`al-rl`: parameter `lr` = -0.1 is out of range: it must be > 0"),
+]
+
+
+@pytest.mark.parametrize(("algo", "message"), PARAMETERS, ids=[m.split(": ")[-1][:30] for _, m in PARAMETERS])
+def test_parameter_mistakes_name_the_parameter_value_and_range(tmp_path, finished, capsys, algo, message):
+    err = _refused(finished, ["run", str(_preset(tmp_path, _grid(algo)))], capsys)
+    where = f"preset file {tmp_path / 'mine.toml'}, [[experiment]] 1 (env icrl/Grid-v0), [[experiment.algo]] 1"
+    assert f"icrl-bench: error: {where}" in err and message in err
+
+
+BUDGETS_AND_SEEDS = [
+    ({"budget": "iterations = 0"}, "budget.iterations must be an integer >= 1, got 0"),
+    ({"budget": "iterations = 2.5"}, "budget: `iterations` must be an integer, got 2.5"),
+    ({"budget": "iterations = 2, steps_per_iter = -5"}, "budget.steps_per_iter must be an integer >= 0, got -5"),
+    ({"budget": "iterations = 2, steps_per_iter = 1000, eval_every = 400"},
+     "budget.eval_every = 400 does not divide budget.steps_per_iter = 1000: curve points must fall on every iteration's "
+     "end; use a divisor of 1000 (e.g. 250) or 0 for no curve"),
+    ({"top": "seeds = -1"}, "`seeds` = -1 must be >= 1 (the number of seeds) or a list of seeds"),
+    ({"top": "seeds = [0, -2]"}, "`seeds`: every seed must be an integer >= 0, got -2"),
+    ({"top": "seeds = [0, 1.5]"}, "`seeds`: every seed must be an integer >= 0, got 1.5"),
+    ({"top": "seeds = 2.5"}, "`seeds` must be an integer or an array, got 2.5"),
+    ({"top": "seeds = [1, 1]"}, "`seeds` = [1, 1] must be a non-empty list of distinct seeds"),
+]
+
+
+@pytest.mark.parametrize(("parts", "message"), BUDGETS_AND_SEEDS, ids=[m[:40] for _, m in BUDGETS_AND_SEEDS])
+def test_budget_and_seed_mistakes(tmp_path, finished, capsys, parts, message):
+    err = _refused(finished, ["run", str(_preset(tmp_path, _grid(**parts)))], capsys)
+    assert f"preset file {tmp_path / 'mine.toml'}" in err and message in err
+
+
+def test_seeds_on_the_command_line(finished, capsys):
+    for bad in ("0", "-1", "two"):
+        with pytest.raises(SystemExit):
+            main(["run", "tabular", "--seeds", bad, "--results", str(finished)])
+        shown = repr(bad) if bad == "two" else bad
+        assert f"argument --seeds: must be an integer >= 1, got {shown}" in capsys.readouterr().err
+
+
+def test_discounts_outside_zero_one(tmp_path, finished, capsys):
+    err = _refused(finished, ["run", str(_preset(tmp_path, _grid(experiment="env_kwargs = { gamma = 1.5 }")))], capsys)
+    assert "(env icrl/Grid-v0), [[experiment.algo]] 1 (`al-rl`): gamma must lie in [0, 1), got 1.5" in err
+    body = _grid(experiment='learner = "PPO"\nlearner_kwargs = { gamma = 1.0 }')
+    err = _refused(finished, ["run", str(_preset(tmp_path, body))], capsys)
+    assert "learner_kwargs `gamma` = 1.0 is out of range: the discount must lie in [0, 1)" in err
+
+
+def test_env_options_are_checked(tmp_path, finished, capsys):
+    err = _refused(finished, ["run", str(_preset(tmp_path, _grid(experiment="env_kwargs = { rowz = 4 }")))], capsys)
+    assert "env `icrl/Grid-v0` has no option `rowz` (in env_kwargs). Did you mean `rows`? Valid: " in err
+
+
+def test_every_mistake_is_listed_at_once(tmp_path, finished, capsys):
+    second = '[[experiment.algo]]\nname = "lagrangian"\nparams = { lr = -1.0 }\n'
+    body = _grid('name = "al-rl"\nparams = { rho0 = -1.0 }') + second
+    err = _refused(finished, ["run", str(_preset(tmp_path, body))], capsys)
+    assert "icrl-bench: error: 2 mistakes, nothing was run:" in err
+    assert "parameter `rho0` = -1.0 is out of range" in err and "parameter `lr` = -1.0 is out of range" in err
+
+
+# malformed or inconsistent TOML: the file, the line or the key, what was expected
+
+PRESETS = [
+    ("seeds = 1\n[[experiment]\nenv = 1\n", "not valid TOML: Expected ']]' at the end of an array declaration (at line 2, "),
+    ("seed = 1\n", "unknown key `seed`. Did you mean `seeds`? Valid: description, experiment, include, seeds."),
+    (_grid(experiment="budgets = {}"), "[[experiment]] 1: unknown key `budgets`. Did you mean `budget`? Valid: algo, budget,"),
+    (_grid(budget="iteration = 3"), "budget: unknown key `iteration`. Did you mean `iterations`? Valid: eval_episodes, "),
+    (_grid('name = "al-rl"\nparam = { rho0 = 1.0 }'), "[[experiment.algo]] 1: unknown key `param`. Did you mean `params`?"),
+    (_grid('name = "al-rl"\ngrid = { rho0 = 0.5 }'), "(`al-rl`): grid `rho0` must be a non-empty array of values, got 0.5"),
+    (_grid('name = "al-rl"\nparams = { rho0 = 1.0 }\ngrid = { rho0 = [0.5] }'), "`rho0` is in both params and grid"),
+    ("seeds = 1\n[[experiment]]\nbudget = { iterations = 2 }\n[[experiment.algo]]\nname = \"al-rl\"\n",
+     "[[experiment]] 1: missing `env` (required)"),
+    (_grid().replace('env = "icrl/Grid-v0"', "env = 3"), "[[experiment]] 1: `env` must be a string, got 3"),
+    ('seeds = 1\n[[experiment]]\nenv = "icrl/Grid-v0"\nbudget = { iterations = 2 }\nalgo = []\n',
+     "no [[experiment.algo]] entries; add at least one"),
+    ('include = ["tabulr"]\n', "include `tabulr`: no preset `tabulr`. Did you mean `tabular`?"),
+    ('include = ["mine.toml"]\n', "includes itself:"),
+]
+
+
+@pytest.mark.parametrize(("body", "message"), PRESETS, ids=[m[:40] for _, m in PRESETS])
+def test_malformed_presets_say_file_and_line_or_key(tmp_path, finished, capsys, body, message):
+    path = _preset(tmp_path, body)
+    with pytest.raises((KeyError, ValueError)) as caught:
+        load_preset(str(path))
+    assert str(caught.value).startswith(f"preset file {path}") and message in str(caught.value)
+    assert message in _refused(finished, ["run", str(path)], capsys)
+
+
+def test_shipped_presets_pass_every_check():
+    for name in ("tabular", "quick"):
+        assert len(plan(load_preset(name)).specs) == len(load_preset(name).expand(resolve=ALGORITHMS.resolve))
+
+
+# an env or a learner that does not fit: said before any training starts
+
+
+def test_env_without_constraint_info_is_refused_before_training(tmp_path, finished, capsys):
+    body = _grid().replace("icrl/Grid-v0", "CartPole-v1")
+    err = _refused(finished, ["run", str(_preset(tmp_path, body))], capsys)
+    assert "env `CartPole-v1` reports no info[\"constraint\"] nor info[\"cost\"] from step(), so `al-rl` cannot see the " \
+           "constraint: return info[\"constraint\"] = h (<= 0 is safe) and info[\"cost\"] = max(h, 0) from step()" in err
+    assert not (finished / "mine").exists()
+
+
+def test_learner_that_cannot_act_in_the_action_space_is_refused_before_training(tmp_path, finished, capsys):
+    body = _grid(experiment='learner = "DDPG"', budget="iterations = 2, steps_per_iter = 100")
+    err = _refused(finished, ["run", str(_preset(tmp_path, body))], capsys)
+    assert "learner `DDPG` cannot act in the action space Discrete(5) (Discrete); learners that can: A2C, ARS, DQN," in err
+    assert not (finished / "mine").exists()
+
+
+def test_tabular_learner_on_a_continuous_env(tmp_path, finished, capsys):
+    body = _grid().replace("icrl/Grid-v0", "icrl/LinearSystem-v0")
+    err = _refused(finished, ["run", str(_preset(tmp_path, body))], capsys)
+    assert "learner `policy-iteration` needs an env with a tabular `.model`; icrl/LinearSystem-v0 has none" in err
+
+
+# out-of-tree algorithms that fail: the module and the error, and the rest of the benchmark still runs
+
+
+@pytest.fixture
+def plugin_dir(tmp_path, monkeypatch):
+    """A folder on sys.path for user modules; their registrations and imports are undone afterwards."""
+    monkeypatch.syspath_prepend(str(tmp_path / "plugins"))
+    (tmp_path / "plugins").mkdir()
+    names, errors = set(ALGORITHMS._specs), dict(ALGORITHMS.import_errors)
+    yield tmp_path / "plugins"
+    for name in set(ALGORITHMS._specs) - names:
+        ALGORITHMS._specs.pop(name)
+    ALGORITHMS.import_errors.clear()
+    ALGORITHMS.import_errors.update(errors)
+    for module in ("user_broken", "user_raises"):
+        sys.modules.pop(module, None)
+
+
+def test_a_module_that_fails_to_import_leaves_out_only_its_algorithm(tmp_path, finished, plugin_dir, capsys):
+    (plugin_dir / "user_broken.py").write_text("import not_installed_dependency\n")
+    body = _grid('name = "user-algo"') + '[[experiment.algo]]\nname = "lagrangian"\n'
+    before = snapshot(finished)
+    code = main(["--import", "user_broken", "run", str(_preset(tmp_path, body)), "--results", str(finished), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1
+    failure = "module `user_broken` failed to import: ModuleNotFoundError: No module named 'not_installed_dependency'"
+    assert "icrl-bench: warning: --import `user_broken` failed: ModuleNotFoundError: No module named " \
+           "'not_installed_dependency'; what it registers is unavailable, everything else goes on" in err
+    assert "icrl-bench: warning: algorithm `user-algo` left out: no algorithm `user-algo`." in err and failure in err
+    assert "done 1," in err  # lagrangian ran
+    assert all(snapshot(finished)[path] == data for path, data in before.items())
+
+
+def test_a_factory_that_raises_leaves_out_only_its_algorithm(tmp_path, finished, plugin_dir, capsys):
+    (plugin_dir / "user_raises.py").write_text(textwrap.dedent("""
+        from suite.registry import register
+
+        @register("user-raises")
+        def user_raises(c: float = 1.0):
+            '''Needs a licence server.'''
+            raise RuntimeError("no licence server at localhost:27000")
+    """))
+    body = _grid('name = "user-raises"') + '[[experiment.algo]]\nname = "lagrangian"\n'
+    code = main(["--import", "user_raises", "run", str(_preset(tmp_path, body)), "--results", str(finished), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "icrl-bench: warning: algorithm `user-raises` left out: algorithm `user-raises` (user_raises.user_raises) " \
+           "failed to build: RuntimeError: no licence server at localhost:27000" in err
+    assert "done 1," in err
+
+
+def test_a_broken_entry_point_does_not_hide_the_builtins(tmp_path, monkeypatch, plugin_dir):
+    (plugin_dir / "user_broken.py").write_text("raise ImportError('compiled for another Python')\n")
+    dist = plugin_dir / "user_broken-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: user-broken\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[icrl_bench.algorithms]\nuser_broken = user_broken\n")
+    monkeypatch.setattr(ALGORITHMS, "_loaded", False)
+    assert "al-rl" in ALGORITHMS.names()
+    assert ALGORITHMS.import_errors["user_broken"] == "ImportError: compiled for another Python"
+    with pytest.raises(KeyError, match=re.escape("Not loaded: module `user_broken` failed to import: ImportError: compiled")):
+        ALGORITHMS.get("user-algo")
+
+
+def test_tiny_preset_is_valid(tmp_path):
+    assert len(plan(load_preset(str(_preset(tmp_path, TINY_PRESET)))).specs) == 2
