@@ -24,8 +24,6 @@ HORIZON = 50
 """Episode length; must equal the registered max_episode_steps (a test checks it)."""
 ACTION_BOUND = 2.0
 DEFAULT_INITIAL_STATE = (-1.0, -1.5)
-RETURN_TOLERANCE = 0.01
-"""Relative slack on the optimal return for the solved target (1 %)."""
 VIOLATION_TOLERANCE = 0.01
 """Allowed sum_t Relu(h) per episode: the optimum runs on the boundary (z_2 = 0), so zero would need exact actions."""
 
@@ -184,10 +182,13 @@ class LinearSystemEnv(LQREnv):
 
     @property
     def target(self) -> Target:
-        K, ret = self.optimal_gain
-        return Target(ret - RETURN_TOLERANCE * abs(ret), VIOLATION_TOLERANCE,
-                      f"constrained optimum over linear gains K = {(np.round(K, 6) + 0.0).tolist()} (return {ret:.6g} over "
-                      f"{HORIZON} steps, numerical), within {RETURN_TOLERANCE:.0%}")
+        """Solved: feasible and at least as good as the paper's own feasible policy K~ (Proposition 4)."""
+        _, _, ret = self.rollout(self.feasible_gain())
+        K_opt, best = self.optimal_gain
+        return Target(ret, VIOLATION_TOLERANCE,
+                      f"the return of Proposition 4's feasible gain K~ = {np.round(self.feasible_gain(), 4).tolist()} "
+                      f"({ret:.4g} over {HORIZON} steps); the constrained optimum, K = {(np.round(K_opt, 6) + 0.0).tolist()}, "
+                      f"returns {best:.4g}")
 
 
 def _rollout(env: LQREnv, gains: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | float]:

@@ -96,6 +96,8 @@ def test_constrained_optimum_over_gains_is_feasible_and_matches_the_open_loop_bo
     assert base.rollout(base.lqr_gain())[2] > ret > base.rollout(base.feasible_gain())[2]
     target = base.target
     assert target.solved(ret, 0.0) and not target.solved(base.rollout(base.lqr_gain())[2], 0.1)
+    assert target.solved(base.rollout(base.feasible_gain())[2], 0.0)  # K~ is the bar: itself just solved
+    assert not target.solved(base.rollout(base.feasible_gain())[2] - 1e-6, 0.0)
 
 
 def test_next_step_model_is_exact_and_the_admissible_interval_keeps_z_nonpositive() -> None:
