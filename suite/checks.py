@@ -44,27 +44,13 @@ def plan(preset: Preset, algos: Sequence[str] | None = None, envs: Sequence[str]
     _check_filters(preset, algos, envs)
     registered = set(ALGORITHMS.names())
     missing = [name for name in preset.algorithms() if name not in registered and (not algos or name in algos)]
-    left_out: list[str] = []
-    if missing and not ALGORITHMS.import_errors:
-        raise SpecError("\n".join(f"preset `{preset.name}`: {_error(name)}" for name in missing))
-    left_out += [f"algorithm `{name}` left out: {_error(name)}" for name in missing]
+    if missing and not ALGORITHMS.import_errors:  # a typo: no out-of-tree module failed that could have defined it
+        raise SpecError("\n".join(f"preset `{preset.name}`: {_unknown(name)}" for name in missing))
+    left_out = [f"algorithm `{name}` left out: {_unknown(name)}" for name in missing]
     wanted = [name for name in (algos or preset.algorithms()) if name not in missing]
     specs = preset.expand(algos=wanted, envs=envs, seeds=seeds, resolve=ALGORITHMS.resolve) if wanted else []
-    problems: list[str] = []
-    broken: set[str] = set()
-    built: dict[str, Any] = {}
-    for spec in specs:
-        key = _json_key([spec.algo, spec.params])
-        if key in built or spec.algo in broken:
-            continue
-        try:
-            built[key] = ALGORITHMS.make(spec.algo, **spec.params)
-        except AlgorithmError as exc:
-            broken.add(spec.algo)
-            left_out.append(f"algorithm `{spec.algo}` left out: {exc}")
-        except (KeyError, TypeError, ValueError) as exc:
-            built[key] = None
-            problems.append(f"{preset.locate(spec)}: {exc}")
+    built, problems, broken = _build_algorithms(preset, specs)
+    left_out += broken.values()
     specs = [s for s in specs if s.algo not in broken]
     problems += _check_solvers(preset, specs, built)
     if problems:
@@ -72,12 +58,32 @@ def plan(preset: Preset, algos: Sequence[str] | None = None, envs: Sequence[str]
     return Plan(specs, left_out)
 
 
-def _error(name: str) -> str:
+def _unknown(name: str) -> str:
+    """The registry's message for an algorithm it does not hold (with the modules that failed to import)."""
     try:
         ALGORITHMS.get(name)
     except KeyError as exc:
         return str(exc)
     return ""
+
+
+def _build_algorithms(preset: Preset, specs: list[RunSpec]) -> tuple[dict[str, Any], list[str], dict[str, str]]:
+    """Each distinct (algorithm, parameters) built once: the built ones, parameter mistakes, broken algorithms."""
+    built: dict[str, Any] = {}
+    problems: list[str] = []
+    broken: dict[str, str] = {}
+    for spec in specs:
+        key = _json_key([spec.algo, spec.params])
+        if key in built or spec.algo in broken:
+            continue
+        built[key] = None
+        try:
+            built[key] = ALGORITHMS.make(spec.algo, **spec.params)
+        except AlgorithmError as exc:  # its own code failed: only its runs are left out
+            broken[spec.algo] = f"algorithm `{spec.algo}` left out: {exc}"
+        except (KeyError, TypeError, ValueError) as exc:
+            problems.append(f"{preset.locate(spec)}: {exc}")
+    return built, problems, broken
 
 
 def _check_solvers(preset: Preset, specs: list[RunSpec], built: dict[str, Any]) -> list[str]:
