@@ -58,7 +58,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     store = ResultsStore(args.results)
     print(f"{preset.name}: {len(specs)} runs -> {store.root}/{preset.name}", file=sys.stderr)
     imports = [m for m in args.imports if m not in ALGORITHMS.import_errors]
-    summary = run_benchmark(specs, store, quiet=args.quiet, executor=args.executor, workers=args.workers,
+    summary = run_benchmark(specs, store, quiet=args.quiet, executor=args.executor or preset.executor, workers=args.workers,
                             ray_address=args.ray_address, run_timeout=args.run_timeout, imports=imports)
     print(f"done {summary.done}, skipped (already done) {summary.skipped}, locked by another process {summary.locked}, "
           f"interrupted {summary.interrupted + summary.not_started}, failed {len(summary.failed)}, "
@@ -130,8 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--env", action="append", help="only this env id (repeatable)")
     run.add_argument("--seeds", type=_positive_int, help="only the first N seeds (0..N-1)")
     run.add_argument("--results", default="results", help="results store folder (default: results)")
-    run.add_argument("--executor", type=_executor, default="serial",
-                     help="serial (in this process, default), process (one process per run) or ray (one Ray task per run)")
+    run.add_argument("--executor", type=_executor,
+                     help="serial (in this process), process (one process per run) or ray (one Ray task per run); "
+                     "default: the preset's `executor` (serial where it names none)")
     run.add_argument("--workers", type=_positive_int, help="runs at once (process: default the number of cores; "
                      "ray: CPUs of the local Ray started when no --ray-address)")
     run.add_argument("--ray-address", help="join this Ray cluster (e.g. auto, or ray://head:10001) instead of a local Ray; "

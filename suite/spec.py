@@ -106,6 +106,8 @@ class Preset:
     seeds: tuple[int, ...]
     experiments: tuple[Mapping[str, Any], ...]
     origins: tuple[str, ...] = ()
+    executor: str = "serial"
+    """How `icrl-bench run` runs it unless --executor says otherwise: the long presets ask for `process`."""
 
     def algorithms(self) -> list[str]:
         """The algorithm names the preset uses."""
@@ -184,7 +186,7 @@ def preset_names() -> list[str]:
 
 
 _KINDS = {str: "a string", int: "an integer", list: "an array", dict: "a table"}
-_TOP = {"description": str, "seeds": (int, list), "experiment": list, "include": list}
+_TOP = {"description": str, "seeds": (int, list), "experiment": list, "include": list, "executor": str}
 _EXPERIMENT = {"env": str, "learner": str, "budget": dict, "env_kwargs": dict, "learner_kwargs": dict, "algo": list}
 _BUDGET = {"iterations": int, "steps_per_iter": int, "eval_episodes": int, "eval_every": int}
 _ALGO = {"name": str, "params": dict, "grid": dict, "learner_kwargs": dict}
@@ -314,4 +316,14 @@ def load_preset(name_or_path: str, _including: tuple[str, ...] = ()) -> Preset:
         seeds=_seeds(data.get("seeds", 3), source),
         experiments=tuple(experiments),
         origins=tuple(origins),
+        executor=_executor(data.get("executor", "serial"), source),
     )
+
+
+def _executor(name: str, source: str) -> str:
+    """The preset's default executor, one of suite.executors.EXECUTORS."""
+    from suite.executors import EXECUTORS  # executors imports this module
+
+    if name not in EXECUTORS:
+        raise SpecError(f"{source}: `executor`: {unknown('executor', name, EXECUTORS)}")
+    return name

@@ -69,6 +69,28 @@ def test_unknown_executor(finished, capsys):
         capsys.readouterr().err
 
 
+def test_unknown_executor_in_a_preset(tmp_path, finished, capsys):
+    err = _refused(finished, ["run", str(_preset(tmp_path, _grid(top='seeds = 1\nexecutor = "proces"')))], capsys)
+    assert f"preset file {tmp_path / 'mine.toml'}: `executor`: no executor `proces`. Did you mean `process`? " in err
+
+
+def test_the_long_presets_run_one_process_per_core_unless_told_otherwise():
+    assert {name: load_preset(name).executor for name in ("pendulum", "cheetah", "linear", "highway", "paper")} == \
+        dict.fromkeys(("pendulum", "cheetah", "linear", "highway", "paper"), "process")
+    assert load_preset("quick").executor == load_preset("tabular").executor == "serial"
+
+
+@pytest.mark.parametrize(("flag", "used"), [([], "process"), (["--executor", "serial"], "serial")])
+def test_the_preset_executor_is_the_default_and_the_flag_wins(tmp_path, monkeypatch, flag, used):
+    import suite.runner
+
+    seen = {}
+    monkeypatch.setattr(suite.runner, "run_benchmark", lambda specs, store, **kw: seen.update(kw) or suite.runner.Summary())
+    preset = _preset(tmp_path, _grid(top='seeds = 1\nexecutor = "process"'))
+    main(["run", str(preset), "--results", str(tmp_path / "r"), "--quiet", *flag])
+    assert seen["executor"] == used
+
+
 def test_unknown_learner_and_learner_option(tmp_path, finished, capsys):
     err = _refused(finished, ["run", str(_preset(tmp_path, _grid(experiment='learner = "DDGP"')))], capsys)
     assert "no learner `DDGP`. Did you mean `DDPG`? Known: policy-iteration, A2C," in err
