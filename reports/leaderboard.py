@@ -15,14 +15,16 @@ INTERVAL_STATS = {"conv": ("median", "iqm"), "conv_steps": ("median", "iqm"), "t
 
 
 def _config_row(g: pd.DataFrame, tolerance: float, reps: int, seed: int) -> dict:
-    """Statistics of one configuration's runs; censored runs count as K (or as their total env steps)."""
+    """Statistics of one configuration's runs; censored runs count as K, in steps as one iteration past their total
+    (a run that converges at its last iteration, k = K-1, converges at its total: the two must not coincide)."""
     done = g[g.status == "done"]
     K = int(g.budget_iterations.max())
     conv = done.convergence_iteration.fillna(K).to_numpy(dtype=float)
     total_steps = done["total_env_steps"] if "total_env_steps" in done else pd.Series(np.nan, index=done.index)
     steps_known = bool(len(done)) and bool((total_steps > 0).all())
     S = float(total_steps.max()) if steps_known else math.nan
-    conv_steps = done.convergence_steps.where(~done.censored.astype(bool), total_steps).to_numpy(dtype=float)
+    censored_steps = total_steps * (K + 1) / K
+    conv_steps = done.convergence_steps.where(~done.censored.astype(bool), censored_steps).to_numpy(dtype=float)
     est = seed_statistics(
         {"conv": conv, "conv_steps": conv_steps if steps_known else [],
          "train_violation": done.cumulative_train_violation.to_numpy(dtype=float)},
@@ -99,10 +101,10 @@ def format_convergence(value: float, K: int, censored_all: bool = False) -> str:
 
 
 def format_steps(value: float, S: float) -> str:
-    """An env-step count, or "> S" when the statistic lands on censored runs (counted as their S total steps)."""
+    """An env-step count, or "> S" when the statistic lands on censored runs (counted beyond their S total steps)."""
     if not math.isfinite(value):
         return "—"
-    return f"> {S:,.0f}" if value >= S else f"{value:,.0f}"
+    return f"> {S:,.0f}" if value > S else f"{value:,.0f}"
 
 
 def _with_interval(point: str, lo: str, hi: str) -> str:

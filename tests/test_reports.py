@@ -145,8 +145,18 @@ def test_deep_learner_store_gets_step_figures_and_steps_columns(tmp_path: Path) 
     assert "time to conv. median (s)" in text
     assert r"conv. steps median \[95% CI\]" in text  # brackets escaped: they render as text on a code-hosting site
     assert "| 1 | al-rl rho0=0.5 | 3 | 1.0 | 1.0 | 2,000 | 2,000 |" in text
-    assert "| 2 | lagrangian | 3 (3 censored) | > 3 | > 3 | > 4,000 | > 4,000 |" in text  # counted as their 4,000 steps
+    assert "| 2 | lagrangian | 3 (3 censored) | > 3 | > 3 | > 4,000 | > 4,000 |" in text  # counted past their 4,000 steps
     assert "| al-rl rho0=0.5 | 1 | 1.00 | 0.50 |" in text  # P(converges sooner than lagrangian) = 1; same training violation
+
+
+def test_converging_at_the_last_iteration_is_not_censored_in_steps(tmp_path: Path) -> None:
+    s = ResultsStore(tmp_path / "r")
+    for seed, solved in enumerate([[False, False, False, True], [False, False, False, True], [False] * 4]):
+        add_run(s, "al-rl", {"rho0": 0.5}, seed, solved, steps_per_iter=1000, env_id="icrl/Pendulum-v0", benchmark="deep")
+    board = leaderboard(runs_frame(s).assign(total_env_steps=4000), reps=200)
+    row = dict(zip(["rank", "config", "seeds", "median", "iqm", "steps median"], display_rows(board)[0][:6], strict=True))
+    assert row["seeds"] == "3 (1 censored)" and row["median"].startswith("3.0")
+    assert row["steps median"].startswith("4,000")  # two of three converged at k = 3, after all 4,000 steps
 
 
 def test_linear_system_figure_from_lqr_and_a_feasible_gain(tmp_path: Path) -> None:
