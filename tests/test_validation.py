@@ -181,7 +181,7 @@ def test_every_mistake_is_listed_at_once(tmp_path, finished, capsys):
 
 PRESETS = [
     ("seeds = 1\n[[experiment]\nenv = 1\n", "not valid TOML: Expected ']]' at the end of an array declaration (at line 2, "),
-    ("seed = 1\n", "unknown key `seed`. Did you mean `seeds`? Valid: description, experiment, include, seeds."),
+    ("seed = 1\n", "unknown key `seed`. Did you mean `seeds`? Valid: description, executor, experiment, include, seeds."),
     (_grid(experiment="budgets = {}"), "[[experiment]] 1: unknown key `budgets`. Did you mean `budget`? Valid: algo, budget,"),
     (_grid(budget="iteration = 3"), "budget: unknown key `iteration`. Did you mean `iterations`? Valid: eval_episodes, "),
     (_grid('name = "al-rl"\nparam = { rho0 = 1.0 }'), "[[experiment.algo]] 1: unknown key `param`. Did you mean `params`?"),
