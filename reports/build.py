@@ -26,9 +26,9 @@ METHOD = [
                    "target and violation within its tolerance). A run that is not solved for good by its last iteration "
                    "k = K-1 is censored: it is counted as K (never dropped), so a statistic that includes censored runs "
                    "is a lower bound, and one that reaches K is shown as \"> K-1\"."),
-    ("conv. steps", "the env steps the learner had taken at its convergence iteration; a censored run counts as its "
-                    "total steps S and a statistic that reaches S is shown as \"> S\". \"—\" for exact solvers, which "
-                    "take no env steps."),
+    ("conv. steps", "the env steps the learner had taken at its convergence iteration; a censored run counts as one "
+                    "iteration past its total steps S (S + S/K, as a censored iteration counts as K), and a statistic "
+                    "above S is shown as \"> S\". \"—\" for exact solvers, which take no env steps."),
     ("median, IQM, intervals", f"over seeds; IQM is the mean of the middle 50 % (rliable's aggregate_iqm). The 95 % "
                                f"intervals are rliable's stratified-bootstrap percentile intervals with {REPS:,} resamples, "
                                f"seeded ({SEED}), so the report is reproducible; with few seeds they are coarse."),
