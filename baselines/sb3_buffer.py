@@ -13,8 +13,11 @@ from baselines.multipliers import surrogate
 
 
 def cost_of(info: dict[str, Any]) -> float:
-    """A step's violation Relu(g) from its info (summed over the constraints when there are several)."""
-    return float(np.sum(info["cost"]))
+    """A step's violation Relu(g) from its info (summed over the constraints when there are several).
+
+    A plain float, as every icrl/ env reports, skips numpy: this runs on every training step."""
+    cost = info["cost"]
+    return cost if type(cost) is float else float(np.sum(cost))
 
 
 class SurrogateReplayBuffer(ReplayBuffer):

@@ -24,8 +24,9 @@ from envs.targets import target_of
 from suite.context import RunContext
 from suite.spec import Budget, RunSpec
 
-STEPS = {"DQN": 600}
-"""Env steps per side (2 outer iterations of half each); 3,000 where not listed (highway's simulator is slow)."""
+STEPS = {"DQN": 600, "PPO": 12000}
+"""Env steps per side (2 outer iterations of half each); 3,000 where not listed (highway's simulator is slow; PPO is
+fast enough that 3,000 steps take about a second, too short to time on a shared machine)."""
 PENDULUM, CHEETAH = "icrl/ConstrainedPendulum-v0", "icrl/ConstrainedHalfCheetah-v0"
 NET = {"net_arch": [64, 64]}
 CASES = {
