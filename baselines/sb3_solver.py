@@ -305,7 +305,7 @@ class SB3Solver:
         ret, viol, dviol = np.zeros(n), np.zeros(n), np.zeros(n)
         active, disc, t, rollout = list(range(n)), 1.0, 0, []
         while active:
-            actions, _ = self.model.predict(np.stack([obs[i] for i in active]), deterministic=True)
+            actions, _ = self.model.predict(stack_observations([obs[i] for i in active]), deterministic=True)
             running = []
             for i, action in zip(active, actions, strict=True):
                 obs[i], reward, terminated, truncated, info = self.eval_envs[i].step(action)
@@ -377,6 +377,13 @@ class SB3Solver:
     def close(self) -> None:
         for env in self.eval_envs:
             env.close()
+
+
+def stack_observations(observations: list[Any]) -> Any:
+    """One batch for `predict` from single observations: an array, or a dict of arrays for Dict spaces."""
+    if isinstance(observations[0], dict):
+        return {key: np.stack([o[key] for o in observations]) for key in observations[0]}
+    return np.stack(observations)
 
 
 def _rollout_row(t: int, info: dict[str, Any]) -> dict[str, float]:

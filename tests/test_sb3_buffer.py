@@ -113,3 +113,11 @@ def test_a_pickled_buffer_keeps_only_its_filled_part_and_restores_exactly():
     assert back.observations.shape == buf.observations.shape and back.pos == 5
     for name in SurrogateReplayBuffer._ARRAYS:
         np.testing.assert_array_equal(getattr(back, name), getattr(buf, name))
+
+
+def test_evaluation_batches_array_and_dict_observations():
+    from baselines.sb3_solver import stack_observations
+
+    assert stack_observations([np.zeros(3), np.ones(3)]).shape == (2, 3)
+    batch = stack_observations([{"a": np.zeros(2), "b": np.zeros((1, 4))}, {"a": np.ones(2), "b": np.ones((1, 4))}])
+    assert batch["a"].tolist() == [[0.0, 0.0], [1.0, 1.0]] and batch["b"].shape == (2, 1, 4)
