@@ -263,21 +263,17 @@ class SB3Solver:
         """Fit (or take from the env) the next-step constraint model; random-action steps count as training."""
         assert self.proj is not None
         base = self.acc.unwrapped
-        if self.opts.safety_model == "exact":
-            fn = _exact_model(base, self.ctx.spec.env_id)
+        if self.opts.safety_model == "exact":  # learner_setup admits "exact" and "learned" only
+            self.proj.model = _exact_model(base, self.ctx.spec.env_id)
             for proj in self.eval_projs:
                 proj.model = _exact_model(proj.unwrapped, self.ctx.spec.env_id)
-        elif self.opts.safety_model == "learned":
+        else:
             n = self.opts.safety_pretrain_steps
             obs, act, h = collect_random(self.acc, n, self.opts.safety_signal, seed=self.seed * 100_003 + 99_991)
             self.constraint_model = LinearConstraintModel(obs.shape[1], act.shape[1], h.shape[1])
             torch.manual_seed(self.seed)
             self.constraint_model.fit(obs, act, h, epochs=self.opts.safety_epochs, seed=self.seed)
-            fn = self.constraint_model.as_fn()
-        else:
-            raise ValueError(f"safety_model must be 'learned' or 'exact', got {self.opts.safety_model!r}")
-        self.proj.model = fn
-        if self.opts.safety_model == "learned":
+            self.proj.model = fn = self.constraint_model.as_fn()
             for proj in self.eval_projs:
                 proj.model = fn
         self.pretrained = True

@@ -209,7 +209,7 @@ def _check_table(table: object, schema: Mapping[str, type | tuple[type, ...]], r
             raise SpecError(f"{where}: missing `{key}` (required)")
 
 
-def _check_env_id(env_id: str, where: str) -> None:
+def _refuse_module_env_id(env_id: str, where: str) -> None:
     """A preset is data: `module:Env-v0` would make Gymnasium import `module`, so it is refused."""
     if ":" in env_id:
         module = env_id.split(":")[0]
@@ -232,7 +232,7 @@ def _check_experiment(exp: object, where: str) -> None:
     _check_table(exp, _EXPERIMENT, ["env", "algo"], where)
     assert isinstance(exp, dict)
     where = f"{where} (env {exp['env']})"
-    _check_env_id(exp["env"], where)
+    _refuse_module_env_id(exp["env"], where)
     budget = exp.get("budget", {})
     _check_table(budget, _BUDGET, ["iterations"], f"{where}, budget")
     try:
