@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 import envs  # noqa: F401
+from baselines.learners import learner_class
 from baselines.projection import project
 from baselines.sb3_buffer import SurrogateReplayBuffer
-from baselines.sb3_solver import AccountingWrapper, SB3Solver, learner_class
+from baselines.sb3_solver import AccountingWrapper, SB3Solver
 from suite.context import RunContext
 from suite.spec import Budget, RunSpec
 

@@ -16,9 +16,9 @@ import torch
 from stable_baselines3.common.monitor import Monitor
 
 import envs  # noqa: F401
+from baselines.learners import learner_setup
 from baselines.multipliers import Multipliers
 from baselines.outer_loop import _outer_loop
-from baselines.sb3_solver import learner_setup
 from baselines.solver import make_solver
 from envs.targets import target_of
 from suite.context import RunContext
