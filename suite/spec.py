@@ -123,14 +123,28 @@ class Preset:
             text += f", [[experiment.algo]] {j + 1} (`{self.experiments[i]['algo'][j]['name']}`)"
         return text
 
-    def locate(self, spec: RunSpec) -> str:
-        """Where in the preset the algorithm entry that produced `spec` was written."""
+    def _produced(self, spec: RunSpec) -> tuple[int, int] | None:
+        """(experiment, algorithm entry) that produced `spec`: same env, env_kwargs, learner, budget and algorithm name."""
         for i, exp in enumerate(self.experiments):
-            same = exp["env"] == spec.env_id and exp.get("learner", "policy-iteration") == spec.learner
+            same = exp["env"] == spec.env_id and exp.get("learner", "policy-iteration") == spec.learner \
+                and dict(exp.get("env_kwargs", {})) == dict(spec.env_kwargs)
             for j, algo in enumerate(exp.get("algo", [])):
                 if same and algo["name"] == spec.algo and Budget(**exp.get("budget", {})) == spec.budget:
-                    return self.where(i, j)
-        return f"preset `{self.name}`"
+                    return i, j
+        return None
+
+    def locate(self, spec: RunSpec) -> str:
+        """Where in the preset the algorithm entry that produced `spec` was written."""
+        found = self._produced(spec)
+        return self.where(*found) if found else f"preset `{self.name}`"
+
+    def is_smoke(self, spec: RunSpec) -> bool:
+        """Whether the experiment that produced `spec` says `smoke = true`: a budget-limited run to show, not to judge.
+
+        It is read from the preset, not carried in the RunSpec, so marking an experiment changes no run id.
+        """
+        found = self._produced(spec)
+        return bool(found and self.experiments[found[0]].get("smoke", False))
 
     def expand(
         self,
@@ -185,9 +199,10 @@ def preset_names() -> list[str]:
     return sorted(p.name.removesuffix(".toml") for p in resources.files("suite.presets").iterdir() if p.name.endswith(".toml"))
 
 
-_KINDS = {str: "a string", int: "an integer", list: "an array", dict: "a table"}
+_KINDS = {str: "a string", int: "an integer", list: "an array", dict: "a table", bool: "true or false"}
 _TOP = {"description": str, "seeds": (int, list), "experiment": list, "include": list, "executor": str}
-_EXPERIMENT = {"env": str, "learner": str, "budget": dict, "env_kwargs": dict, "learner_kwargs": dict, "algo": list}
+_EXPERIMENT = {"env": str, "learner": str, "budget": dict, "env_kwargs": dict, "learner_kwargs": dict, "algo": list,
+               "smoke": bool}
 _BUDGET = {"iterations": int, "steps_per_iter": int, "eval_episodes": int, "eval_every": int}
 _ALGO = {"name": str, "params": dict, "grid": dict, "learner_kwargs": dict}
 

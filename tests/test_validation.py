@@ -183,6 +183,9 @@ PRESETS = [
     ("seeds = 1\n[[experiment]\nenv = 1\n", "not valid TOML: Expected ']]' at the end of an array declaration (at line 2, "),
     ("seed = 1\n", "unknown key `seed`. Did you mean `seeds`? Valid: description, executor, experiment, include, seeds."),
     (_grid(experiment="budgets = {}"), "[[experiment]] 1: unknown key `budgets`. Did you mean `budget`? Valid: algo, budget,"),
+    (_grid(experiment="smok = true"), "unknown key `smok`. Did you mean `smoke`? Valid: algo, budget, env, env_kwargs, "
+                                      "learner, learner_kwargs, smoke."),
+    (_grid(experiment='smoke = "yes"'), "[[experiment]] 1: `smoke` must be true or false, got 'yes'"),
     (_grid(budget="iteration = 3"), "budget: unknown key `iteration`. Did you mean `iterations`? Valid: eval_episodes, "),
     (_grid('name = "al-rl"\nparam = { rho0 = 1.0 }'), "[[experiment.algo]] 1: unknown key `param`. Did you mean `params`?"),
     (_grid('name = "al-rl"\ngrid = { rho0 = 0.5 }'), "(`al-rl`): grid `rho0` must be a non-empty array of values, got 0.5"),
@@ -204,6 +207,13 @@ def test_malformed_presets_say_file_and_line_or_key(tmp_path, finished, capsys, 
         load_preset(str(path))
     assert str(caught.value).startswith(f"preset file {path}") and message in str(caught.value)
     assert message in _refused(finished, ["run", str(path)], capsys)
+
+
+def test_smoke_marks_its_experiment_and_changes_no_run_id(tmp_path):
+    plain = load_preset(str(_preset(tmp_path, _grid())))
+    marked = load_preset(str(_preset(tmp_path, _grid(experiment="smoke = true"))))
+    assert [s.run_id for s in marked.expand()] == [s.run_id for s in plain.expand()]
+    assert [marked.is_smoke(s) for s in marked.expand()] == [True] and not plain.is_smoke(plain.expand()[0])
 
 
 def test_shipped_presets_pass_every_check():
