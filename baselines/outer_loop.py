@@ -15,7 +15,7 @@ import gymnasium as gym
 import envs  # noqa: F401  (registers the icrl/ ids)
 from baselines.multipliers import Multipliers
 from baselines.solver import InnerSolver, make_solver
-from envs.targets import target_of
+from envs.targets import Target, target_of
 from suite.context import RunContext
 from suite.records import IterationRecord
 
@@ -33,15 +33,19 @@ class MultiplierMethod:
     def run(self, ctx: RunContext) -> Iterator[IterationRecord]:
         spec = ctx.spec
         env = gym.make(spec.env_id, **spec.env_kwargs)
+        solver: InnerSolver | None = None
         try:
             solver = make_solver(ctx, env, self.safety_layer)
             target = target_of(env)
             yield from _outer_loop(ctx, solver, self.multipliers, target)
         finally:
+            close = getattr(solver, "close", None)  # the solver's own evaluation envs
+            if close is not None:
+                close()
             env.close()
 
 
-def _outer_loop(ctx: RunContext, solver: InnerSolver, m: Multipliers, target) -> Iterator[IterationRecord]:
+def _outer_loop(ctx: RunContext, solver: InnerSolver, m: Multipliers, target: Target | None) -> Iterator[IterationRecord]:
     budget, k0, wall = ctx.spec.budget, 0, 0.0
     latest = _latest_checkpoint(ctx.checkpoint_dir)
     if latest is not None:
@@ -61,6 +65,8 @@ def _outer_loop(ctx: RunContext, solver: InnerSolver, m: Multipliers, target) ->
             train_violation=solver.train_violation, train_violation_steps=solver.train_violation_steps,
             solved=solved, optimum=oracle.get("optimum", math.nan), dual=oracle.get("dual", math.nan),
             dual_gap=oracle.get("dual_gap", math.nan),
+            target_return=target.return_threshold if target else math.nan,
+            target_tolerance=target.violation_tolerance if target else math.nan,
         )
         ctx.progress({"k": k, "lam": m.lam, "rho": m.rho, "eval_return": ev.ret, "eval_violation": ev.violation,
                       "env_steps": solver.env_steps})

@@ -75,7 +75,12 @@ class LinearConstraintModel(nn.Module):
 
 
 class ProjectionWrapper(gym.ActionWrapper):
-    """Projects every proposed action with `model(obs)` before the env sees it (the learner is unchanged)."""
+    """Projects every proposed action with `model(obs)` before the env sees it (the learner is unchanged).
+
+    Each step's info carries the action the env executed as `info["executed_action"]` (in the env's action space),
+    so that a replay buffer can store it instead of the proposal (`SurrogateReplayBuffer.add`, as Dalal et al. do);
+    `projected_steps` counts the steps whose action the layer changed.
+    """
 
     def __init__(self, env: gym.Env, margin: float = 0.0) -> None:
         super().__init__(env)
@@ -90,8 +95,10 @@ class ProjectionWrapper(gym.ActionWrapper):
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(self.action(action))
+        executed = self.action(action)
+        obs, reward, terminated, truncated, info = self.env.step(executed)
         self._obs = obs
+        info["executed_action"] = executed
         return obs, reward, terminated, truncated, info
 
     def action(self, action: Any) -> Any:
@@ -105,7 +112,6 @@ class ProjectionWrapper(gym.ActionWrapper):
             self.projected_steps += 1
         space = self.action_space
         return np.clip(safe, space.low, space.high).astype(space.dtype).reshape(space.shape)
-
 
     def _shield(self, action: int, c: np.ndarray, w: np.ndarray) -> int:
         """Discrete actions (one-hot a, so W's columns are per-action predictions): keep a predicted-safe action, else

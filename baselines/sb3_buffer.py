@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
@@ -23,7 +24,10 @@ def cost_of(info: dict[str, Any]) -> float:
 class SurrogateReplayBuffer(ReplayBuffer):
     """ReplayBuffer whose sampled reward is r + lam*Relu(g) - rho/2*Relu(g)^2 with the *current* lam and rho.
 
-    `rewards` holds the task reward r, `costs` holds Relu(g) (read from `info["cost"]` at `add`).
+    `rewards` holds the task reward r, `costs` holds Relu(g) (read from `info["cost"]` at `add`). `actions` holds the
+    action the env executed: where a safety layer replaced the learner's proposal, `info["executed_action"]` (put there
+    by `ProjectionWrapper`, in the env's action space) is stored, scaled to the learner's [-1, 1] box for a Box space,
+    so the critic learns the value of what was done (Dalal et al. 2018 store the projected action the same way).
     """
 
     costs: np.ndarray
@@ -61,7 +65,17 @@ class SurrogateReplayBuffer(ReplayBuffer):
     def add(self, obs: np.ndarray, next_obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
             done: np.ndarray, infos: list[dict[str, Any]]) -> None:
         self.costs[self.pos] = np.array([cost_of(info) for info in infos], dtype=np.float32)
+        if "executed_action" in infos[0]:
+            action = np.array([self._learner_action(info["executed_action"]) for info in infos])
         super().add(obs, next_obs, action, reward, done, infos)
+
+    def _learner_action(self, executed: Any) -> np.ndarray:
+        """An executed env action as the learner stores it: scaled from the Box's bounds to [-1, 1], else as it is."""
+        a = np.asarray(executed)
+        if isinstance(self.action_space, spaces.Box):
+            low, high = self.action_space.low, self.action_space.high
+            return np.clip(2.0 * (a.reshape(low.shape) - low) / (high - low) - 1.0, -1.0, 1.0)
+        return a
 
     def surrogate(self, batch_inds: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
         """The surrogate reward of the stored transitions at (batch_inds, env_indices), shape (n, 1)."""

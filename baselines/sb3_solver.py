@@ -2,6 +2,12 @@
 
 Off-policy learners sample the surrogate from a `SurrogateReplayBuffer` (r and Relu(g) stored apart);
 the others see the current surrogate as their reward. Every training step's Relu(g) is accounted.
+
+With a safety layer the learner trains through it (Dalal et al. keep the projection in the loop: safe exploration):
+learner -> ProjectionWrapper -> AccountingWrapper -> env, so the accounting counts what the executed action caused.
+Off-policy learners store the executed (projected) action in their replay buffer. On-policy learners (PPO, A2C, ...)
+store the action they sampled with its log-probability: their update needs the probability of the stored action under
+the policy that drew it, and the projection is a fixed function of (state, proposal), so to them it is part of the env.
 """
 
 from __future__ import annotations
@@ -90,7 +96,7 @@ class SB3Solver:
         self.constraint_model: LinearConstraintModel | None = None
         train_env: gym.Env = self.acc
         if safety_layer:
-            self.proj = ProjectionWrapper(self.acc, self.opts.safety_margin)
+            self.proj = train_env = ProjectionWrapper(self.acc, self.opts.safety_margin)
             self.eval_projs = [ProjectionWrapper(e, self.opts.safety_margin) for e in self.eval_envs]
             self.eval_envs = list(self.eval_projs)
         self.venv = DummyVecEnv([lambda: Monitor(train_env)])
@@ -120,6 +126,11 @@ class SB3Solver:
     @property
     def train_violation_steps(self) -> int:
         return self.acc.violation_steps
+
+    @property
+    def projected_steps(self) -> int:
+        """Training steps whose action the safety layer changed (0 without one)."""
+        return self.proj.projected_steps if self.proj is not None else 0
 
     def train(self, lam: float, rho: float, steps: int) -> None:
         """Learn until the step budget (k+1)*steps is reached, from a fresh episode seeded by (seed, k)."""
@@ -208,7 +219,8 @@ class SB3Solver:
         if self.off_policy:
             self.model.save_replay_buffer(path / "replay.pkl")
         save_model(self.constraint_model, path / "constraint_model.pt")
-        state = {"k": self.k, "target_steps": self.target_steps, "pretrained": self.pretrained, **self.acc.counters()}
+        state = {"k": self.k, "target_steps": self.target_steps, "pretrained": self.pretrained,
+                 "projected_steps": self.projected_steps, **self.acc.counters()}
         (path / "sb3_solver.json").write_text(json.dumps(state))
         rng = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
                "action_space": self.model.action_space.np_random.bit_generator.state}
@@ -223,6 +235,8 @@ class SB3Solver:
         self.k, self.target_steps, self.pretrained = state["k"], state["target_steps"], state["pretrained"]
         self.acc.steps, self.acc.violation = state["steps"], state["violation"]
         self.acc.violation_steps = state["violation_steps"]
+        if self.proj is not None:
+            self.proj.projected_steps = state.get("projected_steps", 0)
         if self.proj is not None and self.pretrained:
             self._restore_constraint_model(path / "constraint_model.pt")
         rng = pickle.loads((path / "rng.pkl").read_bytes())

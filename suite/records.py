@@ -28,6 +28,10 @@ class IterationRecord:
     optimum: float = math.nan
     dual: float = math.nan
     dual_gap: float = math.nan
+    target_return: float = math.nan
+    """The run's solved target as the env declared it at run time: return threshold and violation tolerance (NaN where
+    the env declares no target), so a report judges the run by the target it ran against."""
+    target_tolerance: float = math.nan
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -51,8 +55,8 @@ class IterationRecord:
         return cls(**{k: float(v) if known[k].type == "float" else v for k, v in row.items()})
 
     def non_finite(self) -> list[str]:
-        """Names of the measured fields that are NaN or infinite (the optional oracle fields excepted)."""
-        optional = {"optimum", "dual", "dual_gap"}
+        """Names of the measured fields that are NaN or infinite (the optional oracle and target fields excepted)."""
+        optional = {"optimum", "dual", "dual_gap", "target_return", "target_tolerance"}
         return [
             f.name for f in fields(self)
             if f.name not in optional and isinstance(getattr(self, f.name), float) and not math.isfinite(getattr(self, f.name))

@@ -49,3 +49,28 @@ def test_algorithm_runs_on_continuous_env(tmp_path, env_id, algo):
     assert [r["env_steps"] for r in store.run(spec).curve()] == [STEPS, 2 * STEPS]
     rollout = (store.run(spec).path / "rollout.jsonl").read_text().splitlines()
     assert 0 < len(rollout) <= 40
+
+
+@pytest.mark.parametrize("fail", [False, True], ids=["done", "failed"])
+def test_a_run_closes_its_solver_and_with_it_the_evaluation_envs(tmp_path, monkeypatch, fail):
+    from baselines.sb3_solver import SB3Solver
+
+    closed: list[int] = []
+    original = SB3Solver.close
+
+    def close(self: SB3Solver) -> None:
+        closed.append(len(self.eval_envs))
+        original(self)
+
+    monkeypatch.setattr(SB3Solver, "close", close)
+    learner, kwargs = CASES["icrl/LinearSystem-v0"]
+    spec = RunSpec(benchmark="smoke", algo="lagrangian", params=ALGORITHMS.resolve("lagrangian", {}),
+                   env_id="icrl/LinearSystem-v0", seed=0, learner=learner, learner_kwargs=kwargs,
+                   budget=Budget(iterations=2, steps_per_iter=STEPS, eval_episodes=2, eval_every=STEPS))
+
+    def progress(info: dict) -> None:
+        if fail:
+            raise RuntimeError("stop here")
+
+    assert execute(spec, ResultsStore(tmp_path), progress=progress) == ("failed" if fail else "done")
+    assert closed == [2]
