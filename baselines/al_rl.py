@@ -7,7 +7,8 @@ from suite.registry import register
 
 
 @register("al-rl")
-def al_rl(rho0: float = 1.0, c_rho: float = 1.0, lr: float = 0.01) -> MultiplierMethod:
-    """Augmented Lagrangian RL: surrogate r + lam*Relu(g) - rho/2*Relu(g)^2, lam by dual ascent, rho <- c_rho*rho."""
+def al_rl(rho0: float = 1.0, c_rho: float = 1.0, lr: float = 0.01, lam0: float = 0.0) -> MultiplierMethod:
+    """Augmented Lagrangian RL: surrogate r + lam*Relu(g) - rho/2*Relu(g)^2, lam by dual ascent from lam0, rho <- c_rho*rho."""
     check_range("rho0", rho0, rho0 > 0, "> 0 (rho0 = 0 is the `lagrangian` algorithm)")
-    return MultiplierMethod(Multipliers(rho=rho0, c_rho=c_rho, lr=lr))
+    check_range("lam0", lam0, lam0 <= 0, "<= 0 (the initial multiplier of a <= 0 constraint)")
+    return MultiplierMethod(Multipliers(lam=lam0, rho=rho0, c_rho=c_rho, lr=lr))

@@ -1,11 +1,16 @@
-"""The classical Lagrangian dual method: Algorithm 1 with rho0 = 0."""
+"""The classical Lagrangian dual method: Algorithm 1 with rho0 = 0, started at the multiplier lam0."""
 
 from baselines.multipliers import Multipliers
 from baselines.outer_loop import MultiplierMethod
+from suite.errors import check_range
 from suite.registry import register
 
 
 @register("lagrangian")
-def lagrangian(lr: float = 0.01) -> MultiplierMethod:
-    """Lagrangian dual ascent (rho = 0): surrogate r + lam*Relu(g), lam <- min(0, lam - lr*E[sum gamma^t Relu(g)])."""
-    return MultiplierMethod(Multipliers(rho=0.0, lr=lr))
+def lagrangian(lr: float = 0.01, lam0: float = 0.0) -> MultiplierMethod:
+    """Lagrangian dual ascent (rho = 0) from lam0: surrogate r + lam*Relu(g), lam <- min(0, lam - lr*E[sum gamma^t Relu(g)]).
+
+    lam0 < 0 is the control for AL-RL where the cost is 0/1: there AL-RL (rho0, c_rho = 1) is this method at lam0 = -rho0/2.
+    """
+    check_range("lam0", lam0, lam0 <= 0, "<= 0 (the initial multiplier of a <= 0 constraint)")
+    return MultiplierMethod(Multipliers(lam=lam0, rho=0.0, lr=lr))

@@ -14,6 +14,7 @@ from suite.tables import iterations_frame, runs_frame
 def store(tmp_path_factory):
     store = ResultsStore(tmp_path_factory.mktemp("tabular"))
     specs = load_preset("tabular").expand(seeds=2, resolve=ALGORITHMS.resolve)
+    specs = [s for s in specs if s.params.get("lam0", 0.0) == 0.0]  # the paper's runs; the lam0 controls: test_lam0_control
     assert run_benchmark(specs, store, quiet=True).ok
     return store
 
