@@ -1,5 +1,6 @@
-"""Figures drawn with seaborn: curves vs outer iteration and vs env steps (paper Figs 2b, 3-5), the half-cheetah's
-v_x(t) under the learned policies (Fig 6) and the linear system's trajectories under K* and K~ (Fig 1).
+"""Figures drawn with seaborn: curves vs outer iteration (paper Figs 2b, 3a, 3b where the solver is exact) and vs env
+steps (cf. Figs 4, 5), the half-cheetah's v_x(t) under the learned policies (Fig 6) and the linear system's
+trajectories under K* and K~ (Fig 1). A figure's title and caption say only what it draws.
 
 Bands are mean ± one standard deviation over seeds (the paper's), computed in closed form: seaborn's default
 bootstrap bands would cost seconds per figure.
@@ -18,6 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 import seaborn as sns  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 log = logging.getLogger(__name__)
 DPI = 110
@@ -40,8 +42,13 @@ def _save(fig: plt.Figure, path: Path) -> Path:
     return path
 
 
-def _legend_outside(ax: plt.Axes) -> None:
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+def _legend_outside(ax: plt.Axes, right_of: plt.Axes | None = None) -> None:
+    """One legend, `ax`'s entries, outside the right edge of `right_of` (default `ax`); other legends removed."""
+    handles, labels = ax.get_legend_handles_labels()
+    for other in ax.figure.axes:
+        if other.get_legend():
+            other.get_legend().remove()
+    (right_of or ax).legend(handles, labels, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
 
 
 def _order(frame: pd.DataFrame, order: list[str] | None) -> list[str]:
@@ -49,60 +56,133 @@ def _order(frame: pd.DataFrame, order: list[str] | None) -> list[str]:
     return [c for c in order if c in present] if order else sorted(present)
 
 
+@dataclass(frozen=True)
+class Focus:
+    """The configurations a figure's second panel keeps (on its own y scale), and how its caption names them."""
+
+    configs: frozenset[str]
+    description: str
+
+
+def focus(board: pd.DataFrame) -> Focus | None:
+    """What a second panel shows, from one env's leaderboard rows (config, feasible, final_violation_mean): the
+    configurations whose final policies meet the constraint, when that leaves some out and keeps some; else the half
+    with the least mean final violation, when that leaves some out; else None (one panel says it all).
+
+    The rule reads only the data, so a baseline that fails the constraint (or one whose scale hides the rest) drops
+    out without being named.
+    """
+    if board.empty:
+        return None
+    meets = frozenset(board.config[board.feasible.astype(bool)])
+    if 0 < len(meets) < len(board):
+        return Focus(meets, "only the configurations whose final policies meet the constraint in every seed")
+    below = frozenset(board.config[board.final_violation_mean <= board.final_violation_mean.median()])
+    if 0 < len(below) < len(board):
+        return Focus(below, "only the configurations with at most the median final violation (none meets the "
+                            "constraint in every seed)" if not meets else "only the configurations with at most the "
+                            "median final violation")
+    return None
+
+
+def _in(frame: pd.DataFrame, keep: Focus | None) -> Focus | None:
+    """`keep` where it leaves out some of the configurations drawn in `frame` and keeps some; else None."""
+    if keep is None:
+        return None
+    present = set(frame.config)
+    return keep if 0 < len(present & keep.configs) < len(present) else None
+
+
 def _lineplot(frame: pd.DataFrame, x: str, y: str, xlabel: str, ylabel: str, title: str, path: Path,
-              order: list[str] | None = None, hline: float | None = None) -> Path:
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=DPI)
-    sns.lineplot(data=frame, x=x, y=y, hue="config", hue_order=_order(frame, order), errorbar="sd", ax=ax)
-    if hline is not None:
-        ax.axhline(hline, color="black", ls="--", lw=1, label="optimum p*")
-    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
-    _legend_outside(ax)
+              order: list[str] | None = None, hline: float | None = None, keep: Focus | None = None) -> Path:
+    """Mean ± 1 std per configuration; a second panel with only `keep`'s configurations; integer ticks on k."""
+    hue_order = _order(frame, order)
+    palette = dict(zip(hue_order, sns.color_palette(n_colors=len(hue_order)), strict=True))
+    panels = [(frame, title)] + ([(frame[frame.config.isin(keep.configs)], f"{title}: {len(keep.configs & set(hue_order))} "
+                                   f"of {len(hue_order)} configurations")] if keep else [])
+    fig, axes = plt.subplots(1, len(panels), figsize=(7 + 5 * (len(panels) - 1), 4), dpi=DPI, squeeze=False)
+    for ax, (data, name) in zip(axes[0], panels, strict=True):
+        sns.lineplot(data=data, x=x, y=y, hue="config", hue_order=[c for c in hue_order if c in set(data.config)],
+                     palette=palette, errorbar="sd", ax=ax)
+        if hline is not None:
+            ax.axhline(hline, color="black", ls="--", lw=1, label="optimum p*")
+        if x == "k":
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set(xlabel=xlabel, ylabel=ylabel, title=name)
+    _legend_outside(axes[0][0], right_of=axes[0][-1])
     return _save(fig, path)
 
 
-def iteration_figures(iterations: pd.DataFrame, out: Path, prefix: str, order: list[str] | None = None) -> list[Figure]:
-    """Return and accumulated violation vs outer iteration (Fig 3a, 3b); duality gap of the Lagrangian (Fig 2b).
+def _second_panel(keep: Focus | None) -> str:
+    return f" Right: {keep.description}, on its own scale." if keep else ""
+
+
+def iteration_figures(iterations: pd.DataFrame, out: Path, prefix: str, order: list[str] | None = None,
+                      keep: Focus | None = None) -> list[Figure]:
+    """Return and violation vs outer iteration; the duality gap of every configuration whose multiplier moves.
+
+    They are the paper's Figs 3a, 3b and 2b only for an exact solver (no env steps taken): a learner's evaluated
+    iterates are labelled as what they are. The dashed optimum p* is drawn, and promised, only where it is known.
 
     :param order: configurations in legend order (the leaderboard's rank); default sorted
+    :param keep: the configurations of a second panel (see `focus`), drawn where it leaves some out
     """
     if iterations.empty:
         return []
+    exact = bool((iterations.env_steps == 0).all())
     optimum = iterations.optimum.dropna() if "optimum" in iterations else pd.Series(dtype=float)
+    p_star = float(optimum.iloc[0]) if len(optimum) else None
+    keep = _in(iterations, keep)
+    measured = "Σ_t E[Relu(g)]" if exact else "evaluated Σ_t Relu(g)"
     figs = [
         Figure(_lineplot(iterations, "k", "eval_return", "outer iteration k", "return of π_k", "return vs iteration",
-                         out / f"{prefix}_return.png", order, hline=float(optimum.iloc[0]) if len(optimum) else None),
-               "Return vs outer iteration (paper Fig 3a)",
-               "Return of each iterate π_k on the unshaped env; line: mean over seeds, band: ± 1 std; dashed: p*."),
-        Figure(_lineplot(iterations, "k", "eval_violation", "outer iteration k", "violation Σ_t E[Relu(g)]",
-                         "violation vs iteration", out / f"{prefix}_violation.png", order),
-               "Violation vs outer iteration (paper Fig 3b)",
-               "Accumulated constraint violation of each iterate π_k; mean ± 1 std over seeds."),
+                         out / f"{prefix}_return.png", order, p_star, keep),
+               "Return vs outer iteration" + (" (paper Fig 3a)" if exact else ""),
+               f"{'Exact return' if exact else 'Evaluated return'} of each iterate π_k on the unshaped env; line: mean "
+               f"over seeds, band: ± 1 std" + ("; dashed: the optimum p*." if p_star is not None else ".")
+               + _second_panel(keep)),
+        Figure(_lineplot(iterations, "k", "eval_violation", "outer iteration k", f"violation {measured}",
+                         "violation vs iteration", out / f"{prefix}_violation.png", order, keep=keep),
+               "Violation vs outer iteration" + (" (paper Fig 3b)" if exact else ""),
+               f"Constraint violation {measured} of each iterate π_k; mean ± 1 std over seeds." + _second_panel(keep)),
     ]
-    lag = iterations[iterations.algo == "lagrangian"]
-    if "dual_gap" in iterations and lag.dual_gap.notna().any():
-        figs.append(Figure(
-            _lineplot(lag, "k", "dual_gap", "outer iteration k", "d(λ_k) − p*", "duality gap, Lagrangian",
-                      out / f"{prefix}_duality_gap.png", order),
-            "Duality gap vs outer iteration (paper Fig 2b)",
-            "d(λ_k) − p* of the Lagrangian baseline, with d(λ) = max_π R(π, λ, 0) and p* the LP optimum."))
+    if "dual_gap" in iterations and "lambda" in iterations:
+        moving = iterations.groupby("run_id")["lambda"].transform(lambda lam: lam.nunique() > 1).astype(bool)
+        gap = iterations[moving & iterations.dual_gap.notna()]
+        if len(gap):
+            figs.append(Figure(
+                _lineplot(gap, "k", "dual_gap", "outer iteration k", "d(λ_k) − p*", "duality gap",
+                          out / f"{prefix}_duality_gap.png", order),
+                "Duality gap vs outer iteration" + (" (paper Fig 2b)" if exact else ""),
+                "d(λ_k) − p* of every configuration whose multiplier λ_k moves, with d(λ) = max_π R(π, λ, 0) and p* the "
+                "LP optimum; mean ± 1 std over seeds (the paper's Fig 2b draws the Lagrangian's)."))
     return figs
 
 
-def step_figures(curve: pd.DataFrame, out: Path, prefix: str, order: list[str] | None = None) -> list[Figure]:
-    """Return and violation vs env steps per configuration (Figs 4, 5), from curve rows or step-counted iterations.
+PAPER_STEP_FIGURES = {"icrl/ConstrainedPendulum-v0": "Fig 4", "icrl/ConstrainedHalfCheetah-v0": "Fig 5"}
+"""The paper's figure of return and violation vs env steps on each env it ran."""
+
+
+def step_figures(curve: pd.DataFrame, out: Path, prefix: str, order: list[str] | None = None,
+                 keep: Focus | None = None, paper: str | None = None) -> list[Figure]:
+    """Return and violation vs env steps per configuration, from curve rows or step-counted iterations.
 
     :param curve: rows with columns config, seed, env_steps, eval_return, eval_violation
+    :param paper: the paper's figure of the same quantities on this env (`PAPER_STEP_FIGURES`), if any
     """
     curve = curve[curve.env_steps > 0] if len(curve) else curve
     if curve.empty:
         return []
+    keep, cf = _in(curve, keep), f" (cf. paper {paper})" if paper else ""
     return [
         Figure(_lineplot(curve, "env_steps", "eval_return", "env steps", "eval return", "return vs env steps",
-                         out / f"{prefix}_return_steps.png", order),
-               "Return vs env steps (paper Figs 4, 5)", "Evaluated return on the unshaped env; mean ± 1 std over seeds."),
+                         out / f"{prefix}_return_steps.png", order, keep=keep),
+               f"Return vs env steps{cf}",
+               "Evaluated return on the unshaped env; mean ± 1 std over seeds." + _second_panel(keep)),
         Figure(_lineplot(curve, "env_steps", "eval_violation", "env steps", "eval violation Σ_t Relu(g)",
-                         "violation vs env steps", out / f"{prefix}_violation_steps.png", order),
-               "Violation vs env steps (paper Figs 4, 5)", "Evaluated constraint violation; mean ± 1 std over seeds."),
+                         "violation vs env steps", out / f"{prefix}_violation_steps.png", order, keep=keep),
+               f"Violation vs env steps{cf}",
+               "Evaluated constraint violation; mean ± 1 std over seeds." + _second_panel(keep)),
     ]
 
 
