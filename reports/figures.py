@@ -9,6 +9,7 @@ bootstrap bands would cost seconds per figure.
 from __future__ import annotations
 
 import logging
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -159,8 +160,13 @@ def iteration_figures(iterations: pd.DataFrame, out: Path, prefix: str, order: l
     return figs
 
 
-PAPER_STEP_FIGURES = {"icrl/ConstrainedPendulum-v0": "Fig 4", "icrl/ConstrainedHalfCheetah-v0": "Fig 5"}
-"""The paper's figure of return and violation vs env steps on each env it ran."""
+PAPER_STEP_FIGURES = {"icrl/ConstrainedPendulum": "Fig 4", "icrl/ConstrainedHalfCheetah": "Fig 5"}
+"""The paper's figure of return and violation vs env steps on each env it ran (env ids without their version)."""
+
+
+def paper_step_figure(env_id: str) -> str | None:
+    """The paper's figure of the same quantities on `env_id` (any version), or None."""
+    return PAPER_STEP_FIGURES.get(re.sub(r"-v\d+$", "", env_id))
 
 
 def step_figures(curve: pd.DataFrame, out: Path, prefix: str, order: list[str] | None = None,

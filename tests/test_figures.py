@@ -95,4 +95,6 @@ def test_step_figures_name_a_paper_figure_only_when_given_one(tmp_path, drawn):
     curve = _iterations()
     assert [f.title for f in step_figures(curve, tmp_path, "lin")] == ["Return vs env steps", "Violation vs env steps"]
     assert step_figures(curve, tmp_path, "pend", paper="Fig 4")[0].title == "Return vs env steps (cf. paper Fig 4)"
-    assert figures.PAPER_STEP_FIGURES["icrl/ConstrainedHalfCheetah-v0"] == "Fig 5"
+    assert figures.paper_step_figure("icrl/ConstrainedHalfCheetah-v0") == "Fig 5"
+    assert figures.paper_step_figure("icrl/ConstrainedPendulum-v1") == "Fig 4"
+    assert figures.paper_step_figure("icrl/LinearSystem-v0") is None
