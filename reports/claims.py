@@ -95,8 +95,9 @@ def kendall_tau_b(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     sy = np.sign(y[:, :, None] - y[:, None, :])
     concordance = (sx[None] * sy).sum(axis=(1, 2))
     pairs_x, pairs_y = (sx != 0).sum(), (sy != 0).sum(axis=(1, 2))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(pairs_y > 0, concordance / np.sqrt(pairs_x * pairs_y), np.nan) if pairs_x else np.full(len(y), np.nan)
+    if not pairs_x:
+        return np.full(len(y), np.nan)
+    return np.where(pairs_y > 0, concordance / np.sqrt(pairs_x * np.maximum(pairs_y, 1)), np.nan)
 
 
 def trend(levels: Mapping[float, np.ndarray], reps: int = REPS, seed: int = SEED) -> tuple[float, tuple[float, float]]:
@@ -128,7 +129,7 @@ def verdict(point: float, lo: float, hi: float, null: float, claim_above: bool, 
 
 def _withheld(groups: list[Group]) -> str | None:
     """Why no verdict may be drawn from these configurations (smoke runs, too few seeds), or None."""
-    if any(bool(g.runs.get("smoke", pd.Series(False, index=g.runs.index)).any()) for g in groups):
+    if any("smoke" in g.runs and g.runs.smoke.astype(bool).any() for g in groups):
         return "no verdict (smoke run)"
     fewest = min(g.seeds for g in groups)
     return f"no verdict ({fewest} seed{'s' * (fewest != 1)})" if fewest < MIN_SEEDS else None
@@ -160,7 +161,7 @@ def _trend_rows(family: dict[float, Group], reps: int, seed: int) -> Iterator[di
     rhos = sorted(family)
     comparison = f"ρ0 ∈ {{{', '.join(f'{r:g}' for r in rhos)}}}: {family[rhos[0]].label} … {family[rhos[-1]].label}"
     groups, withheld = list(family.values()), _withheld(list(family.values()))
-    for claim, metric, name in (("C1", _conv, "mean conv. iter"), ("C2", _violation, "mean train violation")):
+    for claim, metric, name in (("C1", _conv, "mean conv. iter (censored = K)"), ("C2", _violation, "mean train violation")):
         if claim == "C1" and _undefined(groups):
             yield _row(claim, comparison, NOT_APPLICABLE, "convergence undefined: the env declares no target")
             continue
