@@ -5,52 +5,104 @@ from __future__ import annotations
 import re
 import shlex
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import pandas as pd
 
 from reports import aggregate
-from reports.data import curves_frame, rollouts_frame, total_env_steps, violation_tolerances
-from reports.figures import Figure, iteration_figures, linear_system_from_envs, step_figures, velocity_figure
-from reports.leaderboard import COLUMNS, display_rows, leaderboard
+from reports.claims import CLAIM_COLUMNS, claim_rows, claims_frame, conclusive_envs
+from reports.data import curves_frame, rollouts_frame, total_env_steps
+from reports.figures import (
+    Figure,
+    Focus,
+    focus,
+    iteration_figures,
+    linear_system_from_envs,
+    paper_step_figure,
+    step_figures,
+    velocity_figure,
+)
+from reports.leaderboard import columns, display_rows, leaderboard
+from reports.notes import env_notes, failed_lines, undefined_envs
 from reports.provenance import benchmark_provenance, provenance_lines, report_provenance
 from reports.render import BenchmarkSection, EnvSection, Report, Table, html_page, markdown
+from reports.selection import STALE, mark_stale, preset_selection
+from reports.smoke import smoke_run_ids
 from reports.stats import POI_REPS, REPS, SEED
 from suite.store import ResultsStore, atomic_write
 from suite.tables import iterations_frame, runs_frame
 
 METHOD = [
-    ("rank", "within each benchmark and env: configurations whose final policies meet the constraint in every seed "
-             "first, then by median and IQM convergence iteration, then by mean final return, then by training violation."),
-    ("conv. iter", "the first outer iteration k from which every later evaluated policy is solved (return at the env's "
-                   "target and violation within its tolerance). A run that is not solved for good by its last iteration "
-                   "k = K-1 is censored: it is counted as K (never dropped), so a statistic that includes censored runs "
-                   "is a lower bound, and one that reaches K is shown as \"> K-1\"."),
+    ("configuration", "one row is one configuration: everything in the run spec except the seed (benchmark, algorithm "
+                      "and its parameters, env and env kwargs, learner and learner kwargs, budget). The label shows the "
+                      "algorithm, its ρ0 and c_ρ, and every other spec field that varies within the benchmark and env "
+                      "(learner=, env.<kwarg>=, K= for the budget); nothing that differs is pooled."),
+    ("rank", "within each benchmark and env: configurations with a finished run before those whose runs all failed; "
+             "then those whose final policies meet the constraint in every seed; then by median and IQM convergence "
+             "iteration, then by mean final return, then by training violation."),
+    ("conv. iter", "the first outer iteration k from which every later evaluated policy is solved (return at least the "
+                   "run's target and violation within its tolerance, both persisted with the run), confirmed: that final "
+                   "solved streak must hold at least 2 consecutive outer-iteration evaluations. A run that is not solved "
+                   "at its last iteration k = K-1 (\"censored\" in the seeds column), or solved there only "
+                   "(\"unconfirmed\"), is censored: it counts as K (never dropped). A statistic that depends on "
+                   "censored runs is a lower bound, shown \"≥ x\" in its cell; one that lands wholly on them is shown "
+                   "as \"> K-1\". \"n/a\" where the runs declare no target: convergence is undefined there (neither "
+                   "censored nor ranked by it)."),
     ("conv. steps", "the env steps the learner had taken at its convergence iteration; a censored run counts as one "
                     "iteration past its total steps S (S + S/K, as a censored iteration counts as K), and a statistic "
                     "above S is shown as \"> S\". \"—\" for exact solvers, which take no env steps."),
-    ("median, IQM, intervals", f"over seeds; IQM is the mean of the middle 50 % (rliable's aggregate_iqm). The 95 % "
+    ("median, IQM, intervals", f"over seeds; IQM is the mean of the middle 50 % (rliable's aggregate_iqm); with fewer "
+                               f"than 4 seeds it trims nothing, so the column is headed \"mean\" when every row has "
+                               f"fewer (\"IQM (mean below 4 seeds)\" when some do). The point of a lower bound is marked "
+                               f"\"≥\"; the ends of its interval are lower bounds too. The 95 % "
                                f"intervals are rliable's stratified-bootstrap percentile intervals with {REPS:,} resamples, "
                                f"seeded ({SEED}), so the report is reproducible; with few seeds they are coarse."),
     ("train violation", "the cumulative violation during training: for an exact solver the accumulated violation "
                         "Σ_t E[Relu(g)] of every iterate π_k summed over k; for learners the sum of Relu(g) over every "
                         "env step taken. Mean over seeds and its bootstrap interval."),
     ("final return / violation", "the last iterate's return and accumulated violation Σ_t Relu(g) on the unshaped "
-                                 "env, mean ± std (ddof 0) over seeds."),
-    ("meets constraint", "the final violation is within the env's tolerance (its declared target; 0 otherwise) in "
-                         "every seed."),
+                                 "env, mean ± std (ddof 0) over seeds. The return is not one quantity for every learner: "
+                                 "the exact tabular solver (policy-iteration) reports the discounted value E[Σ_t γ^t r] "
+                                 "from the start distribution, the SB3 learners the undiscounted episode return averaged "
+                                 "over the evaluation episodes; each env section says which its rows hold."),
+    ("meets constraint", "the final violation is within the tolerance persisted with each run (its env's declared "
+                         "target at run time) in every seed; zero violation where the run has no target. Each env "
+                         "section shows its target (return threshold, tolerance) or that none was declared."),
     ("time to conv. median (s)", "median over seeds of a run's wall-clock time (training and evaluation) up to the end "
                                  "of its convergence iteration; a censored run counts as never, and a median that lands on "
                                  "one is shown as \"> the longest run's wall time\"."),
     ("wall s", "the configuration's run wall-clock time summed over its seeds."),
-    ("aggregate across envs", f"normalised convergence = convergence iteration / K (censored = 1); normalised training "
+    ("aggregate across envs", f"envs without a target (convergence undefined) are left out, and the benchmark says so; "
+                              f"normalised convergence = convergence iteration / K (censored = 1); normalised training "
                               f"violation = training violation / the largest of any run on that env. IQM over every run "
                               f"of a family pooled over envs, bootstrap stratified by env ({REPS:,} resamples). "
                               f"Probability of improvement (rliable): P(X better than Y) on each env, the Mann-Whitney "
                               f"U statistic / (n_X n_Y), averaged over the envs where both ran, with X an AL-RL "
                               f"configuration and Y every Lagrangian run ({POI_REPS:,} resamples)."),
-    ("figures", "lines are means over seeds and bands ± 1 std (as in the paper); PNGs are saved in figures/ beside "
-                "this page and embedded in index.html."),
+    ("claims", "computed from the runs, per benchmark and env, never written by hand. Convergence counts a censored "
+               "run as K; lower convergence and training violation are better. C1, C2: Kendall's τ-b between ρ0 and the "
+               "metric over every run of an AL-RL ρ0 grid (the other parameters equal), the Lagrangian with the same λ0 "
+               "and lr counting as ρ0 = 0; τ < 0 is the claim; 95 % percentile interval from resampling runs within "
+               f"each ρ0 ({REPS:,} resamples, seeded {SEED}). C3: P(final return of the best smaller ρ0 by mean > the "
+               "largest ρ0's) (the best is picked on the same runs, which favours the claim). C4: each AL-RL (ρ0, λ0) "
+               "against the Lagrangian started at λ0 − ρ0/2 with the same lr (the same method on 0/1 costs at c_rho = "
+               "1). C5: each AL-RL configuration against reward shaping at its best c: the best mean final return "
+               "among the c whose final policies meet the constraint in every seed (the least mean final violation "
+               "when none does). C3-C5: probability of improvement (rliable) with its stratified-bootstrap interval "
+               f"({POI_REPS:,} resamples). Verdict: supported when the interval lies on the claim's side of the null "
+               "(τ below 0, P above 0.5), contradicted when on the other side, \"contradicted (no difference)\" when "
+               "every resample ties, inconclusive at N seeds (the fewest of the compared configurations) when it "
+               "straddles the null; not applicable when the configurations are missing; no verdict from smoke runs or "
+               "from fewer than 2 seeds."),
+    ("smoke run", "a preset experiment marked `smoke = true`: a budget-limited run that shows the suite works; its "
+                  "env section is marked, listed last, and no claim is judged from it."),
+    ("order", "within a benchmark, exact solvers first, then envs with a supported or contradicted claim, then the "
+              "rest, smoke runs last."),
+    ("figures", "lines are means over seeds and bands ± 1 std (as in the paper); where some configurations' final "
+                "policies meet the constraint and some do not, a second panel on its own scale keeps only those that do "
+                "(when none does, the half with the least final violation), so the unconstrained scale hides nothing. "
+                "PNGs are saved in figures/ beside this page and embedded in index.html."),
 ]
 
 
@@ -66,11 +118,11 @@ def _slug(text: str, taken: set[str]) -> str:
 
 
 def _env_figures(bench: str, env_id: str, iters: pd.DataFrame, curves: pd.DataFrame, rollouts: pd.DataFrame,
-                 figdir: Path, prefix: str, order: list[str]) -> list[Figure]:
+                 figdir: Path, prefix: str, order: list[str], keep: Focus | None = None) -> list[Figure]:
     it = iters[(iters.benchmark == bench) & (iters.env_id == env_id)]
-    figs = iteration_figures(it, figdir, prefix, order)
+    figs = iteration_figures(it, figdir, prefix, order, keep)
     cv = curves[(curves.benchmark == bench) & (curves.env_id == env_id)] if len(curves) else curves
-    figs += step_figures(cv if len(cv) else it, figdir, prefix, order)
+    figs += step_figures(cv if len(cv) else it, figdir, prefix, order, keep, paper_step_figure(env_id))
     ro = rollouts[(rollouts.benchmark == bench) & (rollouts.env_id == env_id)] if len(rollouts) else rollouts
     if len(ro) and "x_velocity" in ro and ro["x_velocity"].notna().any():  # the half-cheetah's v_x(t), Fig 6
         ro = ro[ro["x_velocity"].notna()]
@@ -79,31 +131,80 @@ def _env_figures(bench: str, env_id: str, iters: pd.DataFrame, curves: pd.DataFr
     return figs
 
 
-def build_report(store: ResultsStore, out: Path, benchmark: str | None = None) -> list[Path]:
+def _env_order(runs: pd.DataFrame, verdicts: pd.DataFrame) -> list[str]:
+    """One benchmark's env ids, by what they conclude: exact solvers (no env steps), then envs with a conclusive
+    claim, then the rest, smoke runs last."""
+    conclusive = {env for _, env in conclusive_envs(verdicts)}
+    exact = set(runs.env_id[runs.total_env_steps.fillna(0) == 0]) if "total_env_steps" in runs else set()
+    smoke = set(runs.groupby("env_id").smoke.all().loc[lambda all_smoke: all_smoke].index) if "smoke" in runs else set()
+    return sorted(runs.env_id.unique(), key=lambda e: (e in smoke, e not in exact, e not in conclusive, e))
+
+
+def _smoke_note(runs: pd.DataFrame) -> list[tuple[str, str]]:
+    """The line that marks an env's smoke runs (all of them, or which configurations)."""
+    if "smoke" not in runs or not runs.smoke.any():
+        return []
+    which = "" if runs.smoke.all() else f" ({', '.join(sorted(runs.config[runs.smoke].unique()))})"
+    return [("smoke run", f"budget-limited{which}: the preset marks it `smoke = true`; shown to exercise the suite, no "
+                          f"claim is judged from it")]
+
+
+def _benchmark_notes(runs: pd.DataFrame) -> list[tuple[str, str]]:
+    """Lines under a benchmark's provenance: runs outside the preset, envs the aggregates leave out, failed runs."""
+    lines = []
+    if "in_preset" in runs and not runs.in_preset.all():
+        lines.append(("not in preset", f"{int((~runs.in_preset).sum())} runs the preset no longer names, shown with "
+                                       f"--all-runs and labelled \"{STALE.strip()}\""))
+    left = undefined_envs(runs)
+    if left:
+        lines.append(("aggregate", f"leaves out {', '.join(left)}: no target declared, so convergence is undefined there"))
+    return lines + failed_lines(runs)
+
+
+def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, all_runs: bool = False,
+                 imports: Sequence[str] = ()) -> list[Path]:
     """Write `out/leaderboard.md`, `out/index.html` and `out/figures/*.png` for every benchmark in the store (or one).
 
+    :param benchmark: only this benchmark; when it names a loadable preset (a shipped name or a .toml path), only the
+        runs of the preset's current expansion, unless `all_runs` (the others then labelled "not in preset")
+    :param imports: the `--import` modules the build needed, written into the regenerate command
     :return: the written paths: the markdown, the HTML, then every figure
     """
     t0 = time.perf_counter()
     out = Path(out)
-    runs, unreadable = runs_frame(store, benchmark), store.unreadable(benchmark)
+    selection = preset_selection(benchmark) if benchmark else None
+    name = selection.benchmark if selection else benchmark
+    only = selection.run_ids if selection and not all_runs else None
+    runs, unreadable = runs_frame(store, name, only), store.unreadable(name)
     if runs.empty:
         left = f" ({len(unreadable)} unreadable: {unreadable[0][1]})" if unreadable else ""
-        raise ValueError(f"no readable runs in {store.root}" + (f" for benchmark `{benchmark}`" if benchmark else "") + left)
-    iters = iterations_frame(store, benchmark)
+        current = " among the preset's current runs (--all-runs shows the others)" if only is not None else ""
+        raise ValueError(f"no readable runs in {store.root}" + (f" for benchmark `{name}`" if name else "") + current + left)
+    iters = iterations_frame(store, name, only)
+    if selection and all_runs:
+        runs, iters = mark_stale(runs, selection.run_ids), mark_stale(iters, selection.run_ids)
     steps = total_env_steps(iters)
     runs = runs.assign(total_env_steps=runs.run_id.map(steps))
-    board = leaderboard(runs, violation_tolerances(sorted(runs.env_id.unique())))
-    curves, rollouts = curves_frame(store, runs, benchmark), rollouts_frame(store, runs, benchmark)
-    families, improvements = aggregate.family_frame(runs), aggregate.improvement_frame(runs)
+    smoke = set().union(*(smoke_run_ids(store, b, benchmark if selection else None) for b in runs.benchmark.unique()))
+    runs = runs.assign(smoke=runs.run_id.isin(smoke))
+    verdicts = claims_frame(runs)
+    board = leaderboard(runs)
+    curves, rollouts = curves_frame(store, runs, name), rollouts_frame(store, runs, name)
+    targeted = runs[~runs.env_id.isin(undefined_envs(runs))]  # convergence is undefined without a target
+    families, improvements = aggregate.family_frame(targeted), aggregate.improvement_frame(targeted)
     figdir, taken, sections, figures = out / "figures", set(), [], []
     for bench, bboard in board.groupby("benchmark", sort=True):
         envs = []
-        for env_id, sub in bboard.groupby("env_id", sort=True):
+        bench_verdicts = verdicts[verdicts.benchmark == bench]
+        for env_id in _env_order(runs[runs.benchmark == bench], bench_verdicts):
+            sub = bboard[bboard.env_id == env_id]
             slug = _slug(f"{bench}-{env_id}", taken)
-            figs = _env_figures(bench, env_id, iters, curves, rollouts, figdir, slug, list(sub.config))
+            figs = _env_figures(bench, env_id, iters, curves, rollouts, figdir, slug, list(sub.config), focus(sub))
             figures += figs
-            envs.append(EnvSection(env_id, slug, Table(COLUMNS, display_rows(sub)).without_empty_columns(), figs))
+            table = Table(columns(sub), display_rows(sub)).without_empty_columns()
+            env_runs = runs[(runs.benchmark == bench) & (runs.env_id == env_id)]
+            envs.append(EnvSection(env_id, slug, table, figs, notes=_smoke_note(env_runs) + env_notes(env_runs),
+                                   smoke=bool(env_runs.smoke.all())))
         extra = []
         if any("linear" in e.lower() for e in bboard.env_id.unique()):
             fig = linear_system_from_envs(figdir / f"{_slug(bench + '-linear-system', taken)}.png")
@@ -111,15 +212,18 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None) -
         figures += extra
         sections.append(BenchmarkSection(
             name=bench, anchor=_slug(f"benchmark-{bench}", taken),
-            provenance=provenance_lines(benchmark_provenance(store, bench)), envs=envs,
-            families=Table(aggregate.FAMILY_COLUMNS, aggregate.family_rows(families[families.benchmark == bench])),
+            provenance=provenance_lines(benchmark_provenance(store, bench)) + _benchmark_notes(runs[runs.benchmark == bench]),
+            envs=envs,
+            families=Table(aggregate.FAMILY_COLUMNS, aggregate.family_rows(families[families.benchmark == bench]
+                                                                        if len(families) else families)),
             improvements=Table(aggregate.IMPROVEMENT_COLUMNS,
                                aggregate.improvement_rows(improvements[improvements.benchmark == bench]
                                                           if len(improvements) else improvements)),
-            figures=extra))
+            figures=extra, claims=Table(CLAIM_COLUMNS, claim_rows(bench_verdicts))))
     me = report_provenance()
-    flags = ["--benchmark", benchmark] if benchmark else []
-    command = shlex.join(["icrl-bench", "report", str(store.root), "--out", str(out), *flags])  # safe to paste
+    flags = (["--benchmark", benchmark] if benchmark else []) + (["--all-runs"] if all_runs else [])
+    modules = [arg for module in imports for arg in ("--import", module)]
+    command = shlex.join(["icrl-bench", *modules, "report", str(store.root), "--out", str(out), *flags])  # safe to paste
     built = [("built", f"{me['date']} by: {command} (icrl-bench {me['icrl_bench']}, "
                        f"commit {me['commit']}) in {time.perf_counter() - t0:.1f} s"),
              ("regenerate", "never edit by hand: rerun the command above on the same results store")]

@@ -1,4 +1,4 @@
-"""What the report reads from the store beyond `suite.tables`: curve rows, final-policy rollouts, env tolerances.
+"""What the report reads from the store beyond `suite.tables`: curve rows and final-policy rollouts.
 
 Curve rows (`curve.jsonl`, written by deep learners) are read with the IterationRecord names `eval_return` and
 `eval_violation` (plain `return` / `violation` are accepted too). Rollouts of the final policy are read from an
@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 
 import pandas as pd
 
@@ -61,22 +60,3 @@ def total_env_steps(iterations: pd.DataFrame) -> pd.Series:
         return pd.Series(dtype=float)
     return iterations.sort_values("k").groupby("run_id").env_steps.last().astype(float)
 
-
-def violation_tolerances(env_ids: list[str]) -> dict[str, float]:
-    """The violation each env's target tolerates (`envs.target_of`); 0 where the env or its target is unavailable."""
-    out = {}
-    for env_id in env_ids:
-        try:
-            import gymnasium as gym
-
-            import envs
-
-            env = gym.make(env_id)
-            target = envs.target_of(env)
-            env.close()
-        except Exception as exc:  # an env whose extra (mujoco, highway) is missing must not stop the report
-            log.info("no target for %s: %s", env_id, exc)
-            target = None
-        tol = getattr(target, "violation_tolerance", 0.0)
-        out[env_id] = float(tol) if tol is not None and math.isfinite(tol) else 0.0
-    return out

@@ -1,49 +1,60 @@
-"""The leaderboard frame: one row per (benchmark, env, algorithm configuration), aggregated over seeds, and its cells."""
+"""The leaderboard frame: one row per (benchmark, env, configuration = spec less seed) over seeds, and its cells."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 
 import numpy as np
 import pandas as pd
 
 from reports.stats import REPS, SEED, seed_statistics
-from suite.metrics import summarize
+from suite.metrics import IQM_MIN_SEEDS, depends_on_censored, summarize
 
 INTERVAL_STATS = {"conv": ("median", "iqm"), "conv_steps": ("median", "iqm"), "train_violation": ("mean",)}
+LOWER_BOUND_STATS = [(c, s) for c in ("conv", "conv_steps") for s in INTERVAL_STATS[c]]
 
 
-def _config_row(g: pd.DataFrame, tolerance: float, reps: int, seed: int) -> dict:
+def _config_row(g: pd.DataFrame, reps: int, seed: int) -> dict:
     """Statistics of one configuration's runs; censored runs count as K, in steps as one iteration past their total
-    (a run that converges at its last iteration, k = K-1, converges at its total: the two must not coincide)."""
+    (a run that converges at its last iteration, k = K-1, converges at its total: the two must not coincide).
+
+    Convergence is undefined (NaN statistics) unless every finished run has a target; a statistic that depends on
+    censored runs is flagged `<name>_lower` (a lower bound)."""
     done = g[g.status == "done"]
     K = int(g.budget_iterations.max())
+    status = done.convergence if "convergence" in done else pd.Series("censored", index=done.index)
+    defined = bool(len(done)) and bool((status != "undefined").all())
+    censored = done.censored.astype(bool).to_numpy()
     conv = done.convergence_iteration.fillna(K).to_numpy(dtype=float)
     total_steps = done["total_env_steps"] if "total_env_steps" in done else pd.Series(np.nan, index=done.index)
     steps_known = bool(len(done)) and bool((total_steps > 0).all())
     S = float(total_steps.max()) if steps_known else math.nan
     censored_steps = total_steps * (K + 1) / K
     conv_steps = done.convergence_steps.where(~done.censored.astype(bool), censored_steps).to_numpy(dtype=float)
-    est = seed_statistics(
-        {"conv": conv, "conv_steps": conv_steps if steps_known else [],
-         "train_violation": done.cumulative_train_violation.to_numpy(dtype=float)},
-        INTERVAL_STATS, reps=reps, seed=seed)
+    values = {"conv": conv if defined else [], "conv_steps": conv_steps if defined and steps_known else []}
+    est = seed_statistics({**values, "train_violation": done.cumulative_train_violation.to_numpy(dtype=float)},
+                          INTERVAL_STATS, reps=reps, seed=seed)
     r, fv, tv = summarize(done.final_return), summarize(done.final_violation), summarize(done.cumulative_train_violation)
+    meets = done.meets_constraint.astype(bool) if "meets_constraint" in done else pd.Series(False, index=done.index)
     row = {
         "benchmark": g.benchmark.iloc[0], "env_id": g.env_id.iloc[0], "config": g.config.iloc[0], "algo": g.algo.iloc[0],
-        "seeds": len(done), "failed": int((g.status == "failed").sum()), "K": K, "S": S,
-        "censored": int(done.censored.astype(bool).sum()),
+        "config_id": g.config_id.iloc[0] if "config_id" in g else g.config.iloc[0],
+        "learner": g.learner.iloc[0] if "learner" in g else "",
+        "seeds": len(done), "failed": int((g.status == "failed").sum()), "all_failed": done.empty, "K": K, "S": S,
+        "convergence_defined": defined, "censored": int(censored.sum()) if defined else 0,
+        "unconfirmed": int((status == "unconfirmed").sum()) if defined else 0,
         "train_violation_std": tv["std"],
         "final_return_mean": r["mean"], "final_return_std": r["std"],
         "final_violation_mean": fv["mean"], "final_violation_std": fv["std"],
-        "feasible": bool(len(done)) and bool((done.final_violation <= tolerance).all()),
+        "feasible": bool(len(done)) and bool(meets.all()),
         "wall_s": float(done.wall_s.sum()),
-        "conv_wall_median": _median_time_to_convergence(done),
+        "conv_wall_median": _median_time_to_convergence(done) if defined else math.nan,
         "run_wall_max": float(done.wall_s.max()) if len(done) else math.nan,
     }
     for name, (point, (lo, hi)) in est.items():
         row[name], row[f"{name}_lo"], row[f"{name}_hi"] = point, lo, hi
+    for column, stat in LOWER_BOUND_STATS:
+        row[f"{column}_{stat}_lower"] = len(values[column]) > 0 and depends_on_censored(values[column], censored, stat)
     return row
 
 
@@ -62,27 +73,26 @@ def format_seconds(value: float, longest: float) -> str:
     return f"> {longest:.0f}" if math.isinf(value) else f"{value:.1f}"
 
 
-def leaderboard(runs: pd.DataFrame, tolerances: Mapping[str, float] | None = None,
-                reps: int = REPS, seed: int = SEED) -> pd.DataFrame:
-    """Aggregate `suite.tables.runs_frame` over seeds and rank within each (benchmark, env).
+def leaderboard(runs: pd.DataFrame, reps: int = REPS, seed: int = SEED) -> pd.DataFrame:
+    """Aggregate `suite.tables.runs_frame` over seeds, one row per configuration, and rank within each (benchmark, env).
 
     :param runs: the runs frame; an optional `total_env_steps` column (each run's last env_steps) lets censored
         runs count in convergence steps
-    :param tolerances: env id -> the violation a final policy may have and still meet the constraint (default 0)
     :param reps: bootstrap resamples for each interval; `seed` seeds them
 
-    Rank: configurations whose final policies meet the constraint in every seed first, then by median and IQM
-    convergence iteration (censored runs count as K), then by mean final return, then by training violation.
+    Rank: configurations with a finished run before those whose runs all failed; then those whose final policies
+    meet the constraint (within each run's persisted tolerance) in every seed; then by median and IQM convergence
+    iteration (censored runs count as K), then by mean final return, then by training violation.
     """
-    tolerances = tolerances or {}
-    rows = [_config_row(g, tolerances.get(env_id, 0.0), reps, seed)
-            for (_, env_id, _), g in runs.groupby(["benchmark", "env_id", "config"], sort=False)]
+    keys = ["benchmark", "env_id", "config_id" if "config_id" in runs else "config", "config"]
+    rows = [_config_row(g, reps, seed) for _, g in runs.groupby(keys, sort=False)]
     board = pd.DataFrame(rows)
     if board.empty:
         return board
     board = board.sort_values(
-        ["benchmark", "env_id", "feasible", "conv_median", "conv_iqm", "final_return_mean", "train_violation_mean", "config"],
-        ascending=[True, True, False, True, True, False, True, True], na_position="last",
+        ["benchmark", "env_id", "all_failed", "feasible", "conv_median", "conv_iqm", "final_return_mean",
+         "train_violation_mean", "config"],
+        ascending=[True, True, True, False, True, True, False, True, True], na_position="last",
     )
     board["rank"] = board.groupby(["benchmark", "env_id"]).cumcount() + 1
     return board.reset_index(drop=True)
@@ -92,42 +102,75 @@ def _num(x: float, digits: int = 3) -> str:
     return "—" if x is None or not math.isfinite(x) else f"{x:.{digits}g}"
 
 
-def format_convergence(value: float, K: int, censored_all: bool = False) -> str:
-    """An outer-iteration count, or "> K-1" (no iterate up to the last one, k = K-1, converged for good) when the
-    statistic lands on censored runs, which count as K."""
+def format_convergence(value: float, K: int, censored_all: bool = False, lower: bool = False) -> str:
+    """An outer-iteration count; "≥ x" when the statistic depends on censored runs (a lower bound); "> K-1" (no
+    iterate up to the last one, k = K-1, converged for good) when it lands wholly on censored runs, which count as K."""
     if censored_all or (math.isfinite(value) and value >= K):
         return f"> {K - 1}"
-    return "—" if not math.isfinite(value) else f"{value:.1f}"
-
-
-def format_steps(value: float, S: float) -> str:
-    """An env-step count, or "> S" when the statistic lands on censored runs (counted beyond their S total steps)."""
     if not math.isfinite(value):
         return "—"
-    return f"> {S:,.0f}" if value > S else f"{value:,.0f}"
+    return f"≥ {value:.1f}" if lower else f"{value:.1f}"
+
+
+def format_steps(value: float, S: float, lower: bool = False) -> str:
+    """An env-step count, "≥ x" when it depends on censored runs, or "> S" when it lands on censored runs (counted
+    beyond their S total steps)."""
+    if not math.isfinite(value):
+        return "—"
+    if value > S:
+        return f"> {S:,.0f}"
+    return f"≥ {value:,.0f}" if lower else f"{value:,.0f}"
 
 
 def _with_interval(point: str, lo: str, hi: str) -> str:
-    return point if point == "—" or (lo == point and hi == point) else f"{point} [{lo}, {hi}]"
+    return point if point in ("—", "n/a") or (lo == point and hi == point) else f"{point} [{lo}, {hi}]"
 
 
-COLUMNS = ["rank", "configuration", "seeds", "conv. iter median [95% CI]", "conv. iter IQM [95% CI]",
-           "conv. steps median [95% CI]", "conv. steps IQM [95% CI]", "train violation mean [95% CI]",
-           "final return", "final violation", "meets constraint", "time to conv. median (s)", "wall s"]
+def iqm_label(board: pd.DataFrame) -> str:
+    """What the IQM columns hold: with fewer than 4 seeds a 25 % trimmed mean trims nothing, so it is the mean."""
+    few = board.seeds < IQM_MIN_SEEDS
+    if few.all():
+        return "mean"
+    return "IQM (mean below 4 seeds)" if few.any() else "IQM"
+
+
+def columns(board: pd.DataFrame) -> list[str]:
+    """The table's column names for this board (the IQM columns named by what they are; see `iqm_label`)."""
+    centre = iqm_label(board) if len(board) else "IQM"
+    return ["rank", "configuration", "seeds", "conv. iter median [95% CI]", f"conv. iter {centre} [95% CI]",
+            "conv. steps median [95% CI]", f"conv. steps {centre} [95% CI]", "train violation mean [95% CI]",
+            "final return", "final violation", "meets constraint", "time to conv. median (s)", "wall s"]
+
+
+
+def _seeds_cell(r: pd.Series) -> str:
+    """Finished seeds, then how many of them are censored (not solved at the end) and unconfirmed (solved at the last
+    iteration only), then failed runs."""
+    notes = [f"{n} {what}" for n, what in ((r.censored - r.unconfirmed, "censored"), (r.unconfirmed, "unconfirmed")) if n]
+    text = f"{r.seeds}" + (f" ({', '.join(notes)})" if notes else "")
+    return text + (f", {r.failed} failed" if r.failed else "")
+
+
+def _convergence_cells(r: pd.Series) -> list[str]:
+    """Median and IQM convergence iteration and steps, with intervals; "n/a" where convergence is undefined."""
+    if not r.convergence_defined and r.seeds:
+        return ["n/a"] * 4
+    cells = []
+    for column, fmt, bound in (("conv", format_convergence, r.K), ("conv_steps", format_steps, r.S)):
+        for s in ("median", "iqm"):
+            name = f"{column}_{s}"
+            point = fmt(r[name], bound, lower=bool(r[f"{name}_lower"]))
+            cells.append(_with_interval(point, fmt(r[f"{name}_lo"], bound), fmt(r[f"{name}_hi"], bound)))
+    return cells
 
 
 def display_rows(board: pd.DataFrame) -> list[list[str]]:
-    """The leaderboard's cells as text, in `COLUMNS` order; markdown and HTML render these same strings."""
+    """The leaderboard's cells as text, in `columns(board)` order; markdown and HTML render these same strings."""
     out = []
     for _, r in board.iterrows():
-        conv = {s: _with_interval(*(format_convergence(r[f"conv_{s}{e}"], r.K) for e in ("", "_lo", "_hi")))
-                for s in ("median", "iqm")}
-        steps = {s: _with_interval(*(format_steps(r[f"conv_steps_{s}{e}"], r.S) for e in ("", "_lo", "_hi")))
-                 for s in ("median", "iqm")}
-        seeds = f"{r.seeds}" + (f" ({r.censored} censored)" if r.censored else "")
-        seeds += f", {r.failed} failed" if r.failed else ""
+        conv_median, conv_iqm, steps_median, steps_iqm = _convergence_cells(r)
         out.append([
-            str(r["rank"]), str(r.config), seeds, conv["median"], conv["iqm"], steps["median"], steps["iqm"],
+            str(r["rank"]), str(r.config), _seeds_cell(r), conv_median, conv_iqm, steps_median, steps_iqm,
             _with_interval(_num(r.train_violation_mean), _num(r.train_violation_mean_lo), _num(r.train_violation_mean_hi)),
             f"{_num(r.final_return_mean, 4)} ± {_num(r.final_return_std)}",
             f"{_num(r.final_violation_mean)} ± {_num(r.final_violation_std)}",

@@ -39,6 +39,14 @@ class EnvSection:
     anchor: str
     table: Table
     figures: list[Figure] = field(default_factory=list)
+    notes: list[tuple[str, str]] = field(default_factory=list)
+    """(label, text) lines shown above the table: the env's target, what its return column is."""
+    smoke: bool = False
+    """A budget-limited smoke run (its preset experiment says `smoke = true`): marked in the heading, not judged."""
+
+    @property
+    def heading(self) -> str:
+        return self.env_id + (" (smoke run: budget-limited, no verdicts)" if self.smoke else "")
 
 
 @dataclass
@@ -52,6 +60,8 @@ class BenchmarkSection:
     families: Table
     improvements: Table
     figures: list[Figure] = field(default_factory=list)
+    claims: Table = field(default_factory=lambda: Table([], []))
+    """The verdicts on claims C1..C5 (`reports.claims`), shown first in the benchmark's section."""
 
 
 @dataclass
@@ -91,8 +101,11 @@ def markdown(report: Report, out: Path) -> str:
     for b in report.benchmarks:
         parts.append(f"\n## Benchmark {md_escape(b.name)}\n\n")
         parts += [f"- **{md_escape(k)}**: {md_escape(v)}\n" for k, v in b.provenance]
+        parts.append(f"\n### {md_escape(b.name)} — claims\n\n{_md_table(b.claims)}")
         for e in b.envs:
-            parts.append(f"\n### {md_escape(b.name)} — {md_escape(e.env_id)}\n\n{_md_table(e.table)}")
+            parts.append(f"\n### {md_escape(b.name)} — {md_escape(e.heading)}\n\n")
+            parts += [f"- **{md_escape(k)}**: {md_escape(v)}\n" for k, v in e.notes] + (["\n"] if e.notes else [])
+            parts.append(_md_table(e.table))
             parts += [_md_figure(f, out) for f in e.figures]
         parts.append(f"\n### {md_escape(b.name)} — aggregate across envs\n\n{_md_table(b.families)}\n"
                      f"Probability of improvement over the Lagrangian baseline:\n\n{_md_table(b.improvements)}")
@@ -106,10 +119,19 @@ def _data_uri(path: Path) -> str:
     return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode("ascii")
 
 
+def png_size(path: Path) -> tuple[int, int]:
+    """(width, height) in pixels from a PNG's IHDR chunk, so the page reserves each figure's own shape."""
+    head = Path(path).read_bytes()[:24]
+    if head[:8] != b"\x89PNG\r\n\x1a\n":
+        raise ValueError(f"{path} is not a PNG")
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
 def html_page(report: Report, out: Path) -> str:
     """The report as one self-contained HTML page: inline CSS, figures embedded as base64 PNG, no scripts."""
     env = Environment(loader=FileSystemLoader(TEMPLATES), autoescape=select_autoescape(["html", "j2"]),
                       trim_blocks=True, lstrip_blocks=True)
     env.filters["data_uri"] = _data_uri
+    env.filters["png_size"] = png_size
     env.filters["relative"] = lambda p: Path(p).relative_to(out).as_posix()
     return env.get_template("index.html.j2").render(report=report)

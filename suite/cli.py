@@ -84,7 +84,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     store = ResultsStore(args.results_dir)
     _warn_unreadable(store, args.benchmark)
-    written = build_report(store, Path(args.out), benchmark=args.benchmark)
+    written = build_report(store, Path(args.out), benchmark=args.benchmark, all_runs=args.all_runs, imports=args.imports)
     for path in written:
         print(path)
     return 0
@@ -96,7 +96,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     store = ResultsStore(args.results_dir)
     _warn_unreadable(store, args.benchmark)
     frame = iterations_frame(store, args.benchmark) if args.table == "iterations" else runs_frame(store, args.benchmark)
-    frame.drop(columns=["params", "learner_kwargs"], errors="ignore").to_csv(args.out, index=False)
+    frame.drop(columns=["params", "learner_kwargs", "env_kwargs"], errors="ignore").to_csv(args.out, index=False)
     print(f"{len(frame)} rows -> {args.out}", file=sys.stderr)
     return 0
 
@@ -146,10 +146,14 @@ def build_parser() -> argparse.ArgumentParser:
     report = sub.add_parser("report", help="build the leaderboard report from a results store")
     report.add_argument("results_dir")
     report.add_argument("--out", default="reports/latest", help="output folder (default: reports/latest)")
-    report.add_argument("--benchmark", help="only this benchmark (default: every benchmark in the store)")
+    report.add_argument("--benchmark", help="only this benchmark (default: every benchmark in the store); when it names a "
+                        "preset (a shipped name or a .toml path), only the runs of its current configurations")
+    report.add_argument("--all-runs", action="store_true",
+                        help="with a preset's --benchmark: also the store's runs the preset no longer names, labelled")
     report.set_defaults(func=_cmd_report)
 
-    export = sub.add_parser("export", help="write a table of the store as CSV")
+    export = sub.add_parser("export", help="write a table of the store as CSV (spec fields flattened: config_id, "
+                            "params.*, learner, learner_kwargs.*, env_kwargs.*, budget_*; NaN where a field does not apply)")
     export.add_argument("results_dir")
     export.add_argument("--table", choices=["iterations", "runs"], required=True)
     export.add_argument("--out", required=True)

@@ -1,8 +1,18 @@
-"""The store as pandas frames: one row per run and iteration, and one row per run with its metrics."""
+"""The store as pandas frames: one row per run and iteration, and one row per run with its metrics.
+
+A *configuration* is everything in a run's spec except its seed: `config_id` hashes it, and `config` labels it
+with the algorithm and every spec field that varies within its (benchmark, env), so that nothing that differs is
+pooled and labels stay unique. Spec fields are flattened into columns for a pandas user: `params.<name>`,
+`learner_kwargs.<name>`, `env_kwargs.<name>` and `budget_<field>`, NaN where a field does not apply.
+"""
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+from collections.abc import Collection, Iterable
+from typing import Any
 
 import pandas as pd
 
@@ -11,67 +21,129 @@ from suite.records import IterationRecord
 from suite.spec import RunSpec, format_param
 from suite.store import ResultsStore
 
-SPEC_COLUMNS = ["run_id", "benchmark", "algo", "config", "env_id", "seed", "learner", "rho0", "c_rho"]
+SPEC_COLUMNS = ["run_id", "benchmark", "algo", "config_id", "config", "env_id", "seed", "learner", "rho0", "c_rho"]
+BUDGET_FIELDS = {"iterations": "K", "steps_per_iter": "steps_per_iter", "eval_episodes": "eval_episodes",
+                 "eval_every": "eval_every"}
+"""Budget field -> its name in a config label (K, as the report writes the number of outer iterations)."""
+_ALWAYS_SHOWN = ("rho0", "c_rho")
 
 
-def _spec_row(spec: RunSpec, records: list[IterationRecord]) -> dict:
-    first = records[:1]
+def config_id(spec: RunSpec) -> str:
+    """A hash of the spec without its seed: runs with equal ids differ only in the seed."""
+    d = spec.to_dict()
+    d.pop("seed")
+    return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":"), default=str).encode()).hexdigest()[:12]
+
+
+def _key(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, default=str)
+
+
+def _varying_keys(dicts: Iterable[dict]) -> set[str]:
+    """Keys whose value differs between the dicts (a key absent from some counts as differing)."""
+    dicts = list(dicts)
+    keys = set().union(*dicts) if dicts else set()
+    return {k for k in keys if len({_key(d.get(k, "\0absent")) for d in dicts}) > 1}
+
+
+def _dict_parts(spec: RunSpec, field: str, prefix: str, shown: set[str], in_algo: set[str]) -> list[str]:
+    """`prefix+key=value` for each shown key of the spec's `field` dict; `key=default` where the spec lacks a key that
+    another configuration of the same algorithm sets (so that labels within one algorithm stay unique)."""
+    d = getattr(spec, field)
+    return [format_param(prefix + k, d[k]) if k in d else f"{prefix}{k}=default"
+            for k in sorted(shown) if k in d or k in in_algo]
+
+
+def _labels(specs: list[RunSpec]) -> dict[str, str]:
+    """config_id -> label, for the distinct configurations of one (benchmark, env)."""
+    configs = {config_id(s): s for s in specs}
+    learner_varies = len({s.learner for s in configs.values()}) > 1
+    budget_shown = [f for f in BUDGET_FIELDS if len({getattr(s.budget, f) for s in configs.values()}) > 1]
+    kwargs_shown = {f: _varying_keys(dict(getattr(s, f)) for s in configs.values()) for f in ("learner_kwargs", "env_kwargs")}
+    labels = {}
+    for cid, spec in configs.items():
+        same_algo = [s for s in configs.values() if s.algo == spec.algo]
+        params_shown = set(_ALWAYS_SHOWN) | _varying_keys(dict(s.params) for s in same_algo)
+        parts = [format_param(k, spec.params[k]) for k in sorted(params_shown) if k in spec.params]
+        parts += [f"learner={spec.learner}"] if learner_varies else []
+        for field, prefix in (("learner_kwargs", ""), ("env_kwargs", "env.")):
+            in_algo = set().union(*(getattr(s, field) for s in same_algo))
+            parts += _dict_parts(spec, field, prefix, kwargs_shown[field], in_algo)
+        parts += [format_param(BUDGET_FIELDS[f], getattr(spec.budget, f)) for f in budget_shown]
+        labels[cid] = " ".join([spec.algo, *parts])
+    counts = pd.Series(list(labels.values())).value_counts()
+    return {cid: f"{label} #{cid[:6]}" if counts[label] > 1 else label for cid, label in labels.items()}
+
+
+def config_labels(specs: Iterable[RunSpec]) -> dict[str, tuple[str, str]]:
+    """run_id -> (config_id, config label), labels computed within each (benchmark, env)."""
+    groups: dict[tuple[str, str], list[RunSpec]] = {}
+    for spec in specs:
+        groups.setdefault((spec.benchmark, spec.env_id), []).append(spec)
+    out = {}
+    for group in groups.values():
+        labels = _labels(group)
+        out.update({s.run_id: (config_id(s), labels[config_id(s)]) for s in group})
+    return out
+
+
+def _flat(prefix: str, d: dict[str, Any]) -> dict[str, Any]:
+    return {f"{prefix}.{k}": v for k, v in d.items()}
+
+
+def _spec_row(spec: RunSpec, records: list[IterationRecord], labels: dict[str, tuple[str, str]]) -> dict:
+    """The spec's columns: ids, label, flattened params / kwargs / budget, and `rho0` (the rho pi_0 was trained with)."""
+    cid, label = labels[spec.run_id]
     return {
-        "run_id": spec.run_id, "benchmark": spec.benchmark, "algo": spec.algo, "env_id": spec.env_id,
-        "seed": spec.seed, "learner": spec.learner, "params": dict(spec.params),
-        "learner_kwargs": dict(spec.learner_kwargs),
-        "rho0": first[0].rho if first else math.nan,
-        "c_rho": float(spec.params.get("c_rho", 1.0 if spec.algo != "reward-shaping" else math.nan)),
+        "run_id": spec.run_id, "benchmark": spec.benchmark, "algo": spec.algo, "config_id": cid, "config": label,
+        "env_id": spec.env_id, "seed": spec.seed, "learner": spec.learner, "params": dict(spec.params),
+        "learner_kwargs": dict(spec.learner_kwargs), "env_kwargs": dict(spec.env_kwargs),
+        "rho0": records[0].rho if records else math.nan,
+        "c_rho": float(spec.params["c_rho"]) if "c_rho" in spec.params else math.nan,
+        **{f"budget_{f}": getattr(spec.budget, f) for f in BUDGET_FIELDS},
+        **_flat("params", dict(spec.params)), **_flat("learner_kwargs", dict(spec.learner_kwargs)),
+        **_flat("env_kwargs", dict(spec.env_kwargs)),
     }
 
 
-def _varying(dicts: pd.Series) -> set[str]:
-    """Keys whose value differs between the dicts of a group (a key absent from some counts as differing)."""
-    keys = set().union(*dicts)
-    return {k for k in keys if dicts.map(lambda d, k=k: repr(d.get(k))).nunique() > 1}
+def _selected(store: ResultsStore, benchmark: str | None, run_ids: Collection[str] | None) -> list:
+    """The store's readable runs of `benchmark`, only those in `run_ids` when it is given."""
+    return [run for run in store.runs(benchmark) if run_ids is None or run.path.name in run_ids]
 
 
-def _with_config(frame: pd.DataFrame) -> pd.DataFrame:
-    """Add `config`: the algorithm, its rho0 and c_rho, and the parameters and learner kwargs that vary within it.
+def _ordered(frame: pd.DataFrame) -> pd.DataFrame:
+    return frame[SPEC_COLUMNS + [c for c in frame.columns if c not in SPEC_COLUMNS]]
 
-    Varying learner kwargs matter where one algorithm appears with two inner settings (say the safety layer
-    with a learned and with the exact constraint model).
+
+def iterations_frame(store: ResultsStore, benchmark: str | None = None,
+                     run_ids: Collection[str] | None = None) -> pd.DataFrame:
+    """One row per run and outer iteration: the spec columns followed by the IterationRecord fields.
+
+    :param run_ids: only these runs (e.g. a preset's current expansion); labels are computed over the same runs
     """
-    config = pd.Series("", index=frame.index)
-    for _, group in frame.groupby(["benchmark", "env_id", "algo"], sort=False):
-        shown = sorted({"rho0", "c_rho"} | _varying(group.params))
-        learner_shown = sorted(_varying(group.learner_kwargs))
-        for idx in group.index:
-            params, kwargs = group.at[idx, "params"], group.at[idx, "learner_kwargs"]
-            parts = [format_param(k, params[k]) for k in shown if k in params]
-            parts += [format_param(k, kwargs.get(k, "default")) for k in learner_shown]
-            config[idx] = " ".join([frame.at[idx, "algo"], *parts])
-    return frame.assign(config=config)
-
-
-def iterations_frame(store: ResultsStore, benchmark: str | None = None) -> pd.DataFrame:
-    """One row per run and outer iteration: the spec columns followed by the IterationRecord fields."""
+    runs = _selected(store, benchmark, run_ids)
+    labels = config_labels(run.spec() for run in runs)
     parts = []
-    for run in store.runs(benchmark):
+    for run in runs:
         records = run.records()
         if records:
-            meta = _spec_row(run.spec(), records)
+            meta = _spec_row(run.spec(), records, labels)
             parts.append(pd.DataFrame([{**meta, **r.to_dict()} for r in records]))
     if not parts:
         return pd.DataFrame(columns=SPEC_COLUMNS + ["k"])
-    frame = _with_config(pd.concat(parts, ignore_index=True)).rename(columns={"lam": "lambda"})
-    return frame[SPEC_COLUMNS + [c for c in frame.columns if c not in SPEC_COLUMNS]]
+    return _ordered(pd.concat(parts, ignore_index=True).rename(columns={"lam": "lambda"}))
 
 
-def runs_frame(store: ResultsStore, benchmark: str | None = None) -> pd.DataFrame:
+def runs_frame(store: ResultsStore, benchmark: str | None = None, run_ids: Collection[str] | None = None) -> pd.DataFrame:
     """One row per run: spec columns, status, error, wall time, and the metrics of `suite.metrics.run_metrics`."""
+    runs = _selected(store, benchmark, run_ids)
+    labels = config_labels(run.spec() for run in runs)
     rows = []
-    for run in store.runs(benchmark):
+    for run in runs:
         spec, status, records = run.spec(), run.status(), run.records()
-        rows.append({**_spec_row(spec, records), "status": status["status"], "error": status.get("error", ""),
-                     "wall_s": status.get("wall_s", math.nan), "budget_iterations": spec.budget.iterations,
+        rows.append({**_spec_row(spec, records, labels), "status": status["status"], "error": status.get("error", ""),
+                     "wall_s": status.get("wall_s", math.nan),
                      **run_metrics(pd.DataFrame([r.to_dict() for r in records]))})
     if not rows:
         return pd.DataFrame(columns=SPEC_COLUMNS + ["status"])
-    frame = _with_config(pd.DataFrame(rows))
-    return frame[SPEC_COLUMNS + [c for c in frame.columns if c not in SPEC_COLUMNS]]
+    return _ordered(pd.DataFrame(rows))

@@ -22,22 +22,30 @@ from suite.tables import runs_frame
 K = 4
 
 
-def _record(k: int, solved: bool, violation: float, ret: float, steps: int = 0) -> IterationRecord:
+def _record(k: int, solved: bool, violation: float, ret: float, steps: int = 0,
+            target: tuple[float, float] = (-3.0, 0.5)) -> IterationRecord:
     return IterationRecord(k=k, env_steps=steps * (k + 1), wall_s=0.01 * (k + 1), lam=-0.1 * k, rho=1.0, eval_return=ret,
                            eval_violation=violation, eval_discounted_violation=violation, train_violation=float(k),
-                           train_violation_steps=k, solved=solved)
+                           train_violation_steps=k, solved=solved, target_return=target[0], target_tolerance=target[1])
 
 
 def add_run(store: ResultsStore, algo: str, params: dict, seed: int, solved: list[bool], final_violation: float = 0.0,
             final_return: float = -2.0, steps_per_iter: int = 0, env_id: str = "icrl/Grid-v0", benchmark: str = "hand",
-            curve: bool = False) -> None:
+            curve: bool = False, target: tuple[float, float] = (-3.0, 0.5), **spec_fields) -> RunSpec:
     """One finished run: `solved[k]` per iteration, the last iterate with the given return and violation."""
-    spec = RunSpec(benchmark, algo, params, env_id, seed, Budget(len(solved), steps_per_iter))
+    spec = RunSpec(benchmark, algo, params, env_id, seed, Budget(len(solved), steps_per_iter), **spec_fields)
+    return write_run(store, spec, solved, final_violation, final_return, curve, target)
+
+
+def write_run(store: ResultsStore, spec: RunSpec, solved: list[bool], final_violation: float = 0.0,
+              final_return: float = -2.0, curve: bool = False, target: tuple[float, float] = (-3.0, 0.5)) -> RunSpec:
+    """`spec` as a finished run with hand-made records (see `add_run`)."""
+    seed, steps_per_iter = spec.seed, spec.budget.steps_per_iter
     run = store.run(spec)
     run.write_spec(spec)
     n = len(solved)
     run.write_records([_record(k, s, final_violation if k == n - 1 else 1.0, final_return + (n - 1 - k) * 0.1 * (seed + 1),
-                               steps_per_iter) for k, s in enumerate(solved)])
+                               steps_per_iter, target) for k, s in enumerate(solved)])
     if curve:
         run.write_curve([{"k": k, "env_steps": steps_per_iter * k + j * steps_per_iter // 4,
                           "eval_return": math.sin(k + j / 4) + 0.1 * seed, "eval_violation": 1.0 / (1 + k + j / 4)}
@@ -46,6 +54,7 @@ def add_run(store: ResultsStore, algo: str, params: dict, seed: int, solved: lis
                       "finished": "2026-01-01T00:00:01+00:00",
                       "provenance": {"commit": "abc123", "dirty": False, "icrl_bench": "0.1.0", "python": "3.11.7",
                                      "libraries": {"numpy": "2.4.6"}, "machine": {"cpu": "test cpu", "cores": 2}}})
+    return spec
 
 
 @pytest.fixture
@@ -149,14 +158,14 @@ def test_deep_learner_store_gets_step_figures_and_steps_columns(tmp_path: Path) 
     assert "| al-rl rho0=0.5 | 1 | 1.00 | 0.50 |" in text  # P(converges sooner than lagrangian) = 1; same training violation
 
 
-def test_converging_at_the_last_iteration_is_not_censored_in_steps(tmp_path: Path) -> None:
+def test_solved_only_at_the_last_iteration_is_unconfirmed_and_censored_in_steps(tmp_path: Path) -> None:
     s = ResultsStore(tmp_path / "r")
     for seed, solved in enumerate([[False, False, False, True], [False, False, False, True], [False] * 4]):
         add_run(s, "al-rl", {"rho0": 0.5}, seed, solved, steps_per_iter=1000, env_id="icrl/Pendulum-v0", benchmark="deep")
     board = leaderboard(runs_frame(s).assign(total_env_steps=4000), reps=200)
     row = dict(zip(["rank", "config", "seeds", "median", "iqm", "steps median"], display_rows(board)[0][:6], strict=True))
-    assert row["seeds"] == "3 (1 censored)" and row["median"].startswith("3.0")
-    assert row["steps median"].startswith("4,000")  # two of three converged at k = 3, after all 4,000 steps
+    assert row["seeds"] == "3 (1 censored, 2 unconfirmed)"  # one solved evaluation confirms nothing
+    assert row["median"] == f"> {K - 1}" and row["steps median"] == "> 4,000"
 
 
 def test_linear_system_figure_from_lqr_and_a_feasible_gain(tmp_path: Path) -> None:
@@ -169,3 +178,95 @@ def test_linear_system_figure_from_lqr_and_a_feasible_gain(tmp_path: Path) -> No
     assert (closed_loop(A, B, k_star, z0, 10) > 0).any()  # the LQR optimum leaves z <= 0
     fig = linear_system_figure(A, B, {"K*": k_star, "K~": k_tilde}, z0, tmp_path / "fig1.png")
     assert fig.path.stat().st_size > 1000
+
+
+def _cells(board, row: int = 0) -> dict[str, str]:
+    """One leaderboard row's cells by column name."""
+    from reports.leaderboard import columns
+
+    return dict(zip(columns(board), display_rows(board)[row], strict=True))
+
+
+def test_a_statistic_over_censored_runs_is_shown_as_a_lower_bound_and_an_iqm_of_three_seeds_as_a_mean(tmp_path: Path) -> None:
+    s = ResultsStore(tmp_path / "r")
+    for seed, solved in enumerate([[False, True, True, True], [False, False, True, True], [False] * 4]):
+        add_run(s, "al-rl", {"rho0": 0.5}, seed, solved)
+    board = leaderboard(runs_frame(s), reps=200)
+    cells = _cells(board)
+    assert "conv. iter mean [95% CI]" in cells and not any("IQM" in c for c in cells)  # 3 seeds: nothing trimmed
+    assert cells["conv. iter median [95% CI]"].startswith("2.0 ")  # the middle run converged: exact
+    assert cells["conv. iter mean [95% CI]"].startswith("≥ 2.3 ")  # (1 + 2 + 4) / 3 counts the censored run as K
+    assert cells["seeds"] == "3 (1 censored)"
+
+
+def test_the_iqm_column_keeps_its_name_with_four_seeds(tmp_path: Path) -> None:
+    s = ResultsStore(tmp_path / "r")
+    for seed in range(4):
+        add_run(s, "al-rl", {"rho0": 0.5}, seed, [False, True, True, True])
+    cells = _cells(leaderboard(runs_frame(s), reps=200))
+    assert cells["conv. iter IQM [95% CI]"] == "1.0"
+
+
+def test_meets_constraint_and_the_env_target_come_from_the_persisted_target(tmp_path: Path) -> None:
+    s = ResultsStore(tmp_path / "r")
+    for seed in range(2):  # the grid's live target tolerates no violation; these runs persisted a tolerance of 0.5
+        add_run(s, "al-rl", {"rho0": 0.5}, seed, [False, True, True], final_violation=0.3, target=(-3.0, 0.5))
+    board = leaderboard(runs_frame(s), reps=200)
+    assert _cells(board)["meets constraint"] == "yes"
+    text = build_report(s, tmp_path / "out")[0].read_text()
+    assert "- **target**: return ≥ -3, violation ≤ 0.5\n" in text
+    assert "- **final return**: policy-iteration: discounted value" in text
+
+
+def test_an_env_without_a_target_has_undefined_convergence_and_leaves_the_aggregates(tmp_path: Path) -> None:
+    s = ResultsStore(tmp_path / "r")
+    nan = (math.nan, math.nan)
+    for seed in range(2):
+        add_run(s, "al-rl", {"rho0": 0.5}, seed, [False] * K, target=nan)
+        add_run(s, "lagrangian", {}, seed, [False] * K, target=nan)
+    board = leaderboard(runs_frame(s), reps=200)
+    cells = _cells(board)
+    assert cells["conv. iter median [95% CI]"] == "n/a" and cells["seeds"] == "2"  # not censored
+    assert not board.convergence_defined.any() and (board.censored == 0).all()
+    text = build_report(s, tmp_path / "out")[0].read_text()
+    assert "- **target**: no target declared: convergence is undefined (n/a)" in text
+    assert "- **aggregate**: leaves out icrl/Grid-v0: no target declared" in text
+    assert "| al-rl rho0=0.5 | 1 | 0.50" not in text  # no 0.5 "tie" from runs that cannot converge
+
+
+def _failed_run(store: ResultsStore, spec: RunSpec, error: str) -> None:
+    run = store.run(spec)
+    run.write_spec(spec)
+    run.write_status({"status": "failed", "error": error, "traceback": "Traceback ...", "wall_s": 0.1})
+
+
+def test_a_configuration_whose_runs_all_failed_ranks_last_and_its_failures_are_listed(tmp_path: Path) -> None:
+    s = ResultsStore(tmp_path / "r")
+    nan = (math.nan, math.nan)
+    for seed in range(2):  # no target: convergence undefined, so only failure status and return can order the rows
+        add_run(s, "lagrangian", {}, seed, [False] * K, target=nan, final_violation=0.0)
+        _failed_run(s, RunSpec("hand", "al-rl", {"rho0": 0.5}, "icrl/Grid-v0", seed, Budget(K)),
+                    "RuntimeError: the learner diverged\nmore detail")
+    board = leaderboard(runs_frame(s), reps=200)
+    assert list(board.algo) == ["lagrangian", "al-rl"] and bool(board.iloc[1].all_failed)
+    assert _cells(board, 1)["seeds"] == "0, 2 failed"
+    text = build_report(s, tmp_path / "out")[0].read_text()
+    assert text.count("- **failed run**: al-rl rho0=0.5 on icrl/Grid-v0, seed") == 2
+    assert "RuntimeError: the learner diverged" in text and "more detail" not in text
+
+
+def test_a_preset_report_shows_only_its_current_configurations_unless_asked(tmp_path: Path) -> None:
+    from suite.registry import ALGORITHMS
+    from suite.spec import load_preset
+
+    s = ResultsStore(tmp_path / "r")
+    current = [spec for spec in load_preset("tabular").expand(resolve=ALGORITHMS.resolve) if spec.seed == 0][:2]
+    for spec in current:
+        write_run(s, spec, [False] * spec.budget.iterations)
+    stale = RunSpec("tabular", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 123.0}), "icrl/Grid-v0", 0, current[0].budget)
+    write_run(s, stale, [False] * stale.budget.iterations)
+    text = build_report(s, tmp_path / "a", benchmark="tabular")[0].read_text()
+    assert "rho0=123" not in text and current[0].algo in text
+    text = build_report(s, tmp_path / "b", benchmark="tabular", all_runs=True, imports=["my_algos"])[0].read_text()
+    assert "rho0=123 (not in preset)" in text and "- **not in preset**: 1 runs" in text
+    assert "icrl-bench --import my\\_algos report" in text and "--benchmark tabular --all-runs" in text

@@ -1,10 +1,16 @@
-"""The store as frames: config labels name what varies, including learner kwargs."""
+"""The store as frames: one configuration = the spec less its seed; labels name whatever varies; export columns."""
 
+import math
+
+import pytest
+
+from reports.leaderboard import leaderboard
+from suite.records import IterationRecord
 from suite.registry import ALGORITHMS
 from suite.runner import execute
 from suite.spec import Budget, RunSpec
 from suite.store import ResultsStore
-from suite.tables import iterations_frame, runs_frame
+from suite.tables import config_id, iterations_frame, runs_frame
 
 
 def test_config_labels_show_rho0_and_whatever_varies(tmp_path):
@@ -21,3 +27,55 @@ def test_config_labels_show_rho0_and_whatever_varies(tmp_path):
                                    "safety-layer model=exact"]
     iters = iterations_frame(store)
     assert len(iters) == 8 and set(iters.config) == set(runs.config)
+
+
+def _write(store: ResultsStore, spec: RunSpec) -> None:
+    """A finished run with two solved iterations (hand-made records, no training)."""
+    run = store.run(spec)
+    run.write_spec(spec)
+    run.write_records([IterationRecord(k=k, env_steps=100 * (k + 1), wall_s=0.1, lam=0.0, rho=0.0, eval_return=1.0,
+                                       eval_violation=0.0, eval_discounted_violation=0.0, train_violation=0.0,
+                                       train_violation_steps=0, solved=True, target_return=0.0, target_tolerance=0.0)
+                       for k in range(spec.budget.iterations)])
+    run.write_status({"status": "done", "wall_s": 0.2})
+
+
+BASE = {"benchmark": "mine", "algo": "lagrangian", "params": {"lr": 0.01}, "env_id": "icrl/LinearSystem-v0",
+        "budget": Budget(3, 100), "learner": "PPO"}
+
+
+@pytest.mark.parametrize(("change", "labels"), [
+    ({"learner": "A2C"}, {"lagrangian learner=PPO", "lagrangian learner=A2C"}),
+    ({"env_kwargs": {"limit": -1.0}}, {"lagrangian env.limit=0.5", "lagrangian env.limit=-1"}),
+    ({"budget": Budget(20, 100)}, {"lagrangian K=3", "lagrangian K=20"}),
+    ({"learner_kwargs": {"learning_rate": 0.001}}, {"lagrangian learning_rate=default", "lagrangian learning_rate=0.001"}),
+])
+def test_runs_that_differ_in_one_spec_field_are_separate_rows_with_distinct_labels(tmp_path, change, labels):
+    store = ResultsStore(tmp_path)
+    first = RunSpec(**{**BASE, "env_kwargs": {"limit": 0.5}} if "env_kwargs" in change else BASE, seed=0)
+    other = RunSpec(**{**BASE, **change}, seed=0)
+    for spec in (first, other, RunSpec(**{**BASE, **change}, seed=1)):
+        _write(store, spec)
+    runs = runs_frame(store)
+    assert runs.config_id.nunique() == 2 and set(runs.config) == labels
+    assert config_id(other) == config_id(RunSpec(**{**BASE, **change}, seed=1))  # the seed is not part of it
+    board = leaderboard(runs, reps=50)
+    assert len(board) == 2 and set(board.config) == labels
+    assert sorted(board.seeds) == [1, 2]  # nothing pooled
+
+
+def test_flattened_spec_columns_are_nan_only_where_a_field_does_not_apply(tmp_path):
+    store = ResultsStore(tmp_path)
+    al = RunSpec("b", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 2.0}), "icrl/Grid-v0", 0, Budget(2))
+    rs = RunSpec("b", "reward-shaping", ALGORITHMS.resolve("reward-shaping", {"c": 5.0}), "icrl/Grid-v0", 0, Budget(3),
+                 env_kwargs={"slip": 0.1})
+    for spec in (al, rs):
+        _write(store, spec)
+    for frame in (runs_frame(store), iterations_frame(store)):
+        by = frame.drop_duplicates("run_id").set_index("algo")
+        assert by.at["al-rl", "c_rho"] == 1.0 and math.isnan(by.at["reward-shaping", "c_rho"])  # no such parameter
+        assert by.at["al-rl", "params.rho0"] == 2.0 and math.isnan(by.at["reward-shaping", "params.rho0"])
+        assert by.at["reward-shaping", "params.c"] == 5.0 and math.isnan(by.at["al-rl", "params.c"])
+        assert by.at["reward-shaping", "env_kwargs.slip"] == 0.1 and math.isnan(by.at["al-rl", "env_kwargs.slip"])
+        assert list(by.budget_iterations) == [2, 3] and "budget_steps_per_iter" in by and "budget_eval_episodes" in by
+        assert by.at["al-rl", "config_id"] == config_id(al) and by.at["al-rl", "rho0"] == 0.0  # the first record's rho

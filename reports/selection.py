@@ -1,0 +1,46 @@
+"""Which stored runs a preset's report shows: the runs of the preset's current expansion (the rest on request)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pandas as pd
+
+from suite.errors import SpecError
+from suite.registry import ALGORITHMS
+from suite.spec import load_preset
+
+STALE = " (not in preset)"
+"""Appended to the config label of a run the preset no longer names, shown only with --all-runs."""
+
+
+@dataclass(frozen=True)
+class Selection:
+    """A preset's benchmark name and the run ids of its expansion (every algorithm resolved as `icrl-bench run` does)."""
+
+    benchmark: str
+    run_ids: frozenset[str]
+
+
+def preset_selection(name: str) -> Selection | None:
+    """The selection of preset `name` (a shipped name or a .toml path); None when `name` is no loadable preset (a
+    benchmark in the store whose preset is gone, say). A preset whose algorithms cannot be resolved is an error that
+    says which `--import` it needs."""
+    try:
+        preset = load_preset(name)
+    except (KeyError, SpecError):
+        return None
+    try:
+        specs = preset.expand(resolve=ALGORITHMS.resolve)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"preset `{name}` cannot be expanded to tell its runs from the store's others ({exc}); pass the "
+                         f"`--import MODULE` that registers its algorithms, as for `icrl-bench run`") from exc
+    return Selection(preset.name, frozenset(s.run_id for s in specs))
+
+
+def mark_stale(frame: pd.DataFrame, current: frozenset[str]) -> pd.DataFrame:
+    """`frame` with `in_preset` and, for runs outside `current`, the config label suffixed by `STALE`."""
+    if frame.empty or "run_id" not in frame:
+        return frame
+    inside = frame.run_id.isin(current)
+    return frame.assign(in_preset=inside, config=frame.config.where(inside, frame.config + STALE))

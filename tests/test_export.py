@@ -1,0 +1,29 @@
+"""`icrl-bench export`: the CSV carries every spec field that tells runs apart, NaN only where a field does not apply."""
+
+import math
+
+import pandas as pd
+
+from suite.cli import main
+from suite.registry import ALGORITHMS
+from suite.runner import execute
+from suite.spec import Budget, RunSpec
+from suite.store import ResultsStore
+
+
+def test_export_tells_configurations_apart(tmp_path, capsys):
+    store = ResultsStore(tmp_path / "r")
+    specs = [RunSpec("b", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 0.5}), "icrl/Grid-v0", 0, Budget(2)),
+             RunSpec("b", "reward-shaping", ALGORITHMS.resolve("reward-shaping", {"c": 1.0}), "icrl/Grid-v0", 0, Budget(3))]
+    for spec in specs:
+        assert execute(spec, store) == "done"
+    for table in ("runs", "iterations"):
+        out = tmp_path / f"{table}.csv"
+        assert main(["export", str(store.root), "--table", table, "--out", str(out)]) == 0
+        frame = pd.read_csv(out).drop_duplicates("run_id").set_index("algo")
+        assert {"config_id", "config", "learner", "params.rho0", "params.c", "budget_iterations", "budget_steps_per_iter",
+                "budget_eval_episodes", "budget_eval_every", "target_return", "target_tolerance"} <= set(frame.columns)
+        assert "params" not in frame and "learner_kwargs" not in frame and "env_kwargs" not in frame  # dicts flattened
+        assert frame.at["al-rl", "c_rho"] == 1.0 and math.isnan(frame.at["reward-shaping", "c_rho"])
+        assert frame.at["reward-shaping", "params.c"] == 1.0 and math.isnan(frame.at["al-rl", "params.c"])
+        assert frame.config_id.nunique() == 2 and list(frame.budget_iterations) == [2, 3]
