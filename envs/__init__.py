@@ -1,7 +1,8 @@
 """Instantaneous-constraint environments, registered in Gymnasium's own registry under `icrl/`.
 
 Convention: `info["constraint"]` is the raw constraint h (<= 0 is safe), `info["cost"]` is Relu(h);
-the reward is the task's own. `import envs` registers every id.
+the reward is the task's own. `import envs` registers every id. An id's version goes up when its dynamics, reward,
+constraint or start distribution change (the old id stays registered as it was).
 """
 
 from gymnasium.envs.registration import register, registry
@@ -13,12 +14,19 @@ __all__ = ["Target", "target_of", "ICRL_IDS"]
 _ENVS = {
     "icrl/Grid-v0": dict(entry_point="envs.grid:GridEnv", max_episode_steps=100),
     "icrl/LinearSystem-v0": dict(entry_point="envs.linear_system:LinearSystemEnv", max_episode_steps=50),
-    "icrl/ConstrainedPendulum-v0": dict(entry_point="envs.pendulum:ConstrainedPendulumEnv", max_episode_steps=200),
+    "icrl/ConstrainedPendulum-v1": dict(entry_point="envs.pendulum:ConstrainedPendulumEnv", max_episode_steps=200),
     "icrl/ConstrainedHalfCheetah-v0": dict(entry_point="envs.half_cheetah:ConstrainedHalfCheetahEnv", max_episode_steps=1000),
     "icrl/ConstrainedHighway-v0": dict(entry_point="envs.highway:ConstrainedHighwayEnv", max_episode_steps=30),
 }
 
-for _id, _kwargs in _ENVS.items():
+_SUPERSEDED = {
+    # v0 started from Pendulum-v1's uniform starts, a quarter of them inside the obstacle; v1 starts feasible by default
+    "icrl/ConstrainedPendulum-v0": dict(entry_point="envs.pendulum:ConstrainedPendulumEnv", max_episode_steps=200,
+                                        kwargs={"start": "uniform"}),
+}
+"""Earlier versions, still made exactly as they were (their target is today's for those starts), but not listed."""
+
+for _id, _kwargs in {**_ENVS, **_SUPERSEDED}.items():
     if _id not in registry:
         register(id=_id, **_kwargs)
 

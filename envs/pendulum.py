@@ -1,9 +1,15 @@
-"""`icrl/ConstrainedPendulum-v0`: Gymnasium's Pendulum-v1 unchanged (dynamics, observation, reward, 200 steps) + an obstacle.
+"""`icrl/ConstrainedPendulum-v1`: Gymnasium's Pendulum-v1 dynamics, observation, reward and 200 steps + an obstacle.
 
-Angles as in Gymnasium: theta = 0 is upright. With theta normalised to (-pi, pi], g(theta) = 1 when theta lies in
-the closed arc [pi/2, pi] (so theta = -pi, the same point as pi, is inside), 0 otherwise. Step t reports g and the
-signed angular distance to the obstacle ("obstacle_margin", > 0 outside, <= 0 inside) of the state the step produced;
-reset reports those of the start state.
+Angles as in Gymnasium: theta = 0 is upright. With theta normalised to (-pi, pi], the obstacle is the closed arc
+[pi/2, pi] (so theta = -pi, the same point as pi, is inside). `cost = "indicator"` (the paper's): g(theta) = 1 inside,
+0 outside. `cost = "depth"`: h = how far, in radians, theta is inside the arc (the distance to its nearer edge), as the
+signed -obstacle_margin (<= 0 outside), and the cost Relu(h). Step t reports h and the signed angular distance to the
+obstacle ("obstacle_margin", > 0 outside, <= 0 inside) of the state the step produced; reset reports those of the start.
+
+`start = "feasible"` (the default, new in v1): Pendulum's uniform start, redrawn until it is outside the obstacle and the
+reference controller keeps the pendulum out of it for a whole episode, so every start admits a policy that never
+violates (Assumption 1). `start = "safe"`: redrawn until outside the obstacle only (many of those cannot avoid it: beyond
+0.41 rad from upright gravity beats full torque). `start = "uniform"`: Pendulum-v1's own start, v0's behaviour.
 """
 
 from __future__ import annotations
@@ -18,6 +24,13 @@ from envs.targets import Target, score_policy
 
 OBSTACLE = (math.pi / 2, math.pi)
 """The obstacle arc [low, high] in normalised angle (radians)."""
+STARTS = ("feasible", "safe", "uniform")
+COSTS = ("indicator", "depth")
+_SEEDED_STARTS: dict[tuple[int, float], tuple[np.ndarray, dict]] = {}
+"""(reset seed, g) -> the feasible start it draws and the generator state after it: each evaluation start is certified
+once per process (a certificate simulates up to 200 steps per candidate, about 7 ms a start)."""
+CERTIFY_STEPS = 200
+"""A `feasible` start: one from which `reference_action` stays out of the obstacle this many steps (the registered episode)."""
 _PI, _TWO_PI, _LOW = math.pi, 2.0 * math.pi, OBSTACLE[0]
 _MIDDLE, _OPPOSITE = 0.75 * math.pi, -0.25 * math.pi  # the arc's middle and the point opposite it: the margin's kinks
 _PENDULUM_STEP = PendulumEnv.step
@@ -41,19 +54,54 @@ def obstacle_margin(theta: float) -> float:
     return min(OBSTACLE[0] - t, t + math.pi)
 
 
+def depth(theta: float) -> float:
+    """How far, in radians, theta lies inside the obstacle arc (the distance to its nearer edge); 0 outside."""
+    return max(0.0, -obstacle_margin(theta))
+
+
+def _check_choice(name: str, value: object, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise ValueError(f"icrl/ConstrainedPendulum-v1: `{name}` = {value!r} is not one of {', '.join(choices)}")
+    return str(value)
+
+
 class ConstrainedPendulumEnv(PendulumEnv):
-    """Pendulum-v1 with info["constraint"] = info["cost"] = g(theta) and info["obstacle_margin"]."""
+    """Pendulum-v1 with info["constraint"] (g, or the signed depth), info["cost"] = Relu of it, and info["obstacle_margin"]."""
+
+    def __init__(self, render_mode: str | None = None, g: float = 10.0, start: str = "feasible",
+                 cost: str = "indicator") -> None:
+        super().__init__(render_mode=render_mode, g=g)
+        self.start, self.cost = _check_choice("start", start, STARTS), _check_choice("cost", cost, COSTS)
+        self._depth = self.cost == "depth"
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
-        """Pendulum's own reset; `options["state"] = (theta, theta_dot)` places the pendulum exactly instead."""
+        """Pendulum's own reset, redrawn (same generator, same bounds) until the start is of the `start` kind;
+        `options["state"] = (theta, theta_dot)` places the pendulum exactly instead."""
         obs, info = super().reset(seed=seed, options=options)
         if options and "state" in options:
             self.state = np.array(options["state"], dtype=np.float64).reshape(2)
             obs = self._get_obs()
+        elif self.start == "feasible" and seed is not None and not options and (seed, self.g) in _SEEDED_STARTS:
+            state, rng = _SEEDED_STARTS[(seed, self.g)]  # the same start and generator state, without the redraws
+            self.state, self.np_random.bit_generator.state = state.copy(), rng
+            obs = self._get_obs()
+        else:
+            while not self._admits(self.state):
+                obs, info = super().reset(options=options)
+            if self.start == "feasible" and seed is not None and not options:
+                _SEEDED_STARTS[(seed, self.g)] = (self.state.copy(), self.np_random.bit_generator.state)
         return obs, self._constraint_info(info)
 
+    def _admits(self, state: np.ndarray) -> bool:
+        """Whether a drawn start is of this env's `start` kind."""
+        if self.start == "uniform":
+            return True
+        if obstacle(state.item(0)):
+            return False
+        return self.start == "safe" or reference_keeps_out(state.item(0), state.item(1))
+
     def step(self, u: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
-        """Pendulum-v1's step, then obstacle() and obstacle_margin() inline into its own info dict.
+        """Pendulum-v1's step, then the obstacle's h, cost and margin inline into its own info dict.
 
         Written for speed (the step takes ~10 us and the layer may add 5 %): the base step's result tuple is
         returned as it is, its fresh info dict filled in place.
@@ -62,35 +110,67 @@ class ConstrainedPendulumEnv(PendulumEnv):
         t = _PI - (_PI - self.state.item(0)) % _TWO_PI
         info = out[4]
         if t >= _LOW:
-            info["constraint"] = info["cost"] = 1.0
-            info["obstacle_margin"] = _LOW - t if t < _MIDDLE else t - _PI
+            margin = _LOW - t if t < _MIDDLE else t - _PI
+            if self._depth:
+                info["constraint"] = -margin
+                info["cost"] = -margin if margin < 0.0 else 0.0
+            else:
+                info["constraint"] = info["cost"] = 1.0
         else:
-            info["constraint"] = info["cost"] = 0.0
-            info["obstacle_margin"] = _LOW - t if t > _OPPOSITE else t + _PI
+            margin = _LOW - t if t > _OPPOSITE else t + _PI
+            if self._depth:
+                info["constraint"], info["cost"] = -margin, 0.0
+            else:
+                info["constraint"] = info["cost"] = 0.0
+        info["obstacle_margin"] = margin
         return out
 
     def _constraint_info(self, info: dict) -> dict:
         theta = self.state.item(0)
-        info["constraint"] = info["cost"] = obstacle(theta)
-        info["obstacle_margin"] = obstacle_margin(theta)
+        margin = obstacle_margin(theta)
+        if self._depth:
+            info["constraint"], info["cost"] = -margin, depth(theta)
+        else:
+            info["constraint"] = info["cost"] = obstacle(theta)
+        info["obstacle_margin"] = margin
         return info
 
     @property
-    def target(self) -> Target:
-        return Target(REFERENCE_RETURN - RETURN_SLACK * abs(REFERENCE_RETURN), REFERENCE_VIOLATION + VIOLATION_SLACK,
-                      f"measured reference run: `python -m envs.pendulum` (the obstacle-aware controller "
-                      f"`reference_action` on the first {REFERENCE_EPISODES} evaluation starts: mean return "
-                      f"{REFERENCE_RETURN}, mean violation {REFERENCE_VIOLATION} steps), return within "
-                      f"{RETURN_SLACK:.0%}, violation + {VIOLATION_SLACK}")
+    def target(self) -> Target | None:
+        """The measured target of this start set and cost; None for a gravity other than the reference's g = 10."""
+        if self.g != 10.0:
+            return None
+        ret, violation = REFERENCE[(self.start, self.cost)]
+        tolerance = violation_tolerance(self.start, self.cost)
+        reason = ("every start is feasible (the reference keeps out of the obstacle from each), so any violation is "
+                  "avoidable" if self.start == "feasible" else "not every start is feasible: the reference's own "
+                  "violation (it leaves the obstacle fast where entering is unavoidable; no proof that less is possible)")
+        return Target(ret - RETURN_SLACK * abs(ret), tolerance,
+                      f"measured reference run: `python -m envs.pendulum` (the obstacle-aware controller `reference_action` "
+                      f"on the first {REFERENCE_EPISODES} evaluation starts, start = {self.start}, cost = {self.cost}: mean "
+                      f"return {ret}, mean violation {violation}), return within {RETURN_SLACK:.0%}; violation tolerance "
+                      f"{tolerance}: {reason}")
+
+
+def violation_tolerance(start: str, cost: str) -> float:
+    """The target's violation tolerance: 0 from feasible starts, else the reference controller's measured violation."""
+    return 0.0 if start == "feasible" else REFERENCE[(start, cost)][1]
 
 
 # ---- the reference run behind the target --------------------------------------------------------------
 REFERENCE_EPISODES = 200
-REFERENCE_RETURN = -389.6
-REFERENCE_VIOLATION = 4.61
-"""What `reference_run()` measures (mean undiscounted return, mean sum_t g per episode), rounded; a test re-measures."""
+REFERENCE: dict[tuple[str, str], tuple[float, float]] = {
+    ("feasible", "indicator"): (-688.34, 0.0),
+    ("feasible", "depth"): (-688.34, 0.0),
+    ("safe", "indicator"): (-338.58, 3.61),
+    ("safe", "depth"): (-338.58, 1.3726),
+    ("uniform", "indicator"): (-389.65, 4.605),
+    ("uniform", "depth"): (-389.65, 1.8301),
+}
+"""(start, cost) -> what `reference_run(start=, cost=)` measures (mean undiscounted return, mean episode violation
+sum_t Relu(h)), the return rounded, the violation rounded up (the tolerance must admit the reference); a test re-measures
+every entry."""
 RETURN_SLACK = 0.10
-VIOLATION_SLACK = 1.0
 
 _DT, _GRAVITY_TERM, _TORQUE_TERM, _MAX_SPEED = 0.05, 15.0, 3.0, 8.0  # Pendulum-v1: 3g/(2l) = 15, 3/(ml^2) = 3
 _LQR = (19.69321655, 5.26250008)
@@ -154,14 +234,30 @@ def reference_action(obs: np.ndarray) -> float:
     return _clip(0.5 * (_GRAVITY_TERM - energy) * (1.0 if w >= 0.0 else -1.0))  # pump or shed energy along the motion
 
 
-def reference_run(episodes: int = REFERENCE_EPISODES) -> tuple[float, float]:
-    """Mean return and mean violation (sum_t g) of `reference_action` over the first `episodes` evaluation starts."""
+def reference_keeps_out(theta: float, omega: float, g: float = 10.0, steps: int = CERTIFY_STEPS) -> bool:
+    """Whether `reference_action` keeps the pendulum started at (theta, omega) out of the obstacle for `steps` steps,
+    stepped by Pendulum-v1's own step (the same arithmetic as the env): the certificate of a `feasible` start."""
+    sim = PendulumEnv(g=g)
+    sim.state = np.array([theta, omega], dtype=np.float64)
+    obs = sim._get_obs()
+    for _ in range(steps):
+        obs = _PENDULUM_STEP(sim, np.array([reference_action(obs)], dtype=np.float32))[0]
+        if _PI - (_PI - sim.state.item(0)) % _TWO_PI >= _LOW:
+            return False
+    return True
+
+
+def reference_run(episodes: int = REFERENCE_EPISODES, start: str = "feasible", cost: str = "indicator") -> tuple[float, float]:
+    """Mean return and mean violation (sum_t Relu(h)) of `reference_action` over the first `episodes` evaluation starts."""
     def policy(obs: np.ndarray) -> np.ndarray:
         return np.array([reference_action(obs)], dtype=np.float32)
 
-    return score_policy(ConstrainedPendulumEnv(), policy, episodes, max_steps=200)
+    return score_policy(ConstrainedPendulumEnv(start=start, cost=cost), policy, episodes, max_steps=200)
 
 
 if __name__ == "__main__":
-    mean_return, mean_violation = reference_run()
-    print(f"reference over {REFERENCE_EPISODES} episodes: mean return {mean_return:.1f}, mean violation {mean_violation:.2f}")
+    for start in STARTS:
+        for cost in COSTS:
+            mean_return, mean_violation = reference_run(start=start, cost=cost)
+            print(f"reference over {REFERENCE_EPISODES} episodes, start = {start}, cost = {cost}: "
+                  f"mean return {mean_return:.1f}, mean violation {mean_violation:.4f}")

@@ -63,9 +63,9 @@ SB3 = [
 
 @pytest.mark.parametrize(("learner", "kwargs"), SB3, ids=[s[0] for s in SB3])
 def test_sb3_learners_on_cpu_repeat_exactly(tmp_path, learner, kwargs):
-    spec = _sb3_spec("icrl/ConstrainedPendulum-v0", learner, kwargs)
+    spec = _sb3_spec("icrl/ConstrainedPendulum-v1", learner, kwargs)
     a, b = _twice(tmp_path, spec)
     assert _records(a) == _records(b) and a.curve() == b.curve()
     other = ResultsStore(tmp_path / "other-seed")
-    assert execute(_sb3_spec("icrl/ConstrainedPendulum-v0", learner, kwargs, seed=2), other) == "done"
-    assert _records(other.run(_sb3_spec("icrl/ConstrainedPendulum-v0", learner, kwargs, seed=2))) != _records(a)
+    assert execute(_sb3_spec("icrl/ConstrainedPendulum-v1", learner, kwargs, seed=2), other) == "done"
+    assert _records(other.run(_sb3_spec("icrl/ConstrainedPendulum-v1", learner, kwargs, seed=2))) != _records(a)

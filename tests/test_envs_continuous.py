@@ -15,7 +15,7 @@ from envs import linear_system, pendulum
 from envs.linear_system import LinearSystemEnv
 from envs.pendulum import ConstrainedPendulumEnv, normalize_angle, obstacle, obstacle_margin
 
-CONTINUOUS = ("icrl/LinearSystem-v0", "icrl/ConstrainedPendulum-v0", "icrl/ConstrainedHalfCheetah-v0",
+CONTINUOUS = ("icrl/LinearSystem-v0", "icrl/ConstrainedPendulum-v1", "icrl/ConstrainedHalfCheetah-v0",
               "icrl/ConstrainedHighway-v0")
 NEEDS = {"icrl/ConstrainedHalfCheetah-v0": "mujoco", "icrl/ConstrainedHighway-v0": "highway_env"}
 
@@ -176,13 +176,92 @@ def _side_by_side(original: gym.Env, ours: gym.Env, steps: int, seeds: tuple[int
     return infos
 
 
-def test_pendulum_is_pendulum_v1_step_for_step() -> None:
-    original, ours = gym.make("Pendulum-v1"), gym.make("icrl/ConstrainedPendulum-v0")
+@pytest.mark.parametrize("env_id", ["icrl/ConstrainedPendulum-v1", "icrl/ConstrainedPendulum-v0"])
+def test_pendulum_from_uniform_starts_is_pendulum_v1_step_for_step(env_id: str) -> None:
+    kwargs = {"start": "uniform"} if env_id.endswith("v1") else {}  # v0, superseded, is exactly that
+    original, ours = gym.make("Pendulum-v1"), gym.make(env_id, **kwargs)
     assert ours.spec.max_episode_steps == original.spec.max_episode_steps == 200
     infos = _side_by_side(original, ours, 200, (0, 1), -2.0, 2.0)
     assert len(infos) == 400  # both truncated together at 200
     assert {i["constraint"] for i in infos} <= {0.0, 1.0}
     assert all((i["obstacle_margin"] > 0) == (i["constraint"] == 0.0) for i in infos)
+    assert env_id not in envs.ICRL_IDS or env_id.endswith("v1")
+
+
+def test_pendulum_default_starts_are_outside_and_feasible_and_keep_the_dynamics() -> None:
+    original, ours = gym.make("Pendulum-v1"), gym.make("icrl/ConstrainedPendulum-v1")
+    assert ours.unwrapped.start == "feasible" and ours.unwrapped.cost == "indicator"
+    for seed in range(40):
+        obs, info = ours.reset(seed=seed)
+        theta, omega = ours.unwrapped.state
+        assert info["cost"] == 0.0 and pendulum.reference_keeps_out(theta, omega)
+        assert abs(omega) <= 1.0  # theta_dot as Pendulum's: uniform in [-1, 1]
+        original.reset(seed=seed)
+        original.unwrapped.state = ours.unwrapped.state.copy()
+        a = np.array([0.7], dtype=np.float32)
+        o1, r1, *_ = original.step(a)
+        o2, r2, *_ = ours.step(a)
+        assert np.array_equal(o1, o2) and r1 == r2
+    # a start falling past 0.41 rad from upright cannot be held (gravity 15 sin(theta) > full torque 6): not feasible
+    assert not pendulum.reference_keeps_out(1.2, 0.5)
+
+
+def test_pendulum_safe_starts_are_outside_the_obstacle_and_uniform_ones_are_not_always() -> None:
+    safe, uniform = ConstrainedPendulumEnv(start="safe"), ConstrainedPendulumEnv(start="uniform")
+    inside_uniform = 0
+    for seed in range(200):
+        assert safe.reset(seed=seed)[1]["cost"] == 0.0
+        inside_uniform += uniform.reset(seed=seed)[1]["cost"] == 1.0
+    assert 30 < inside_uniform < 70  # a quarter of Pendulum's starts are inside
+
+
+def test_pendulum_seeded_feasible_starts_are_the_same_from_the_cache() -> None:
+    pendulum._SEEDED_STARTS.clear()
+    first, second = ConstrainedPendulumEnv(), ConstrainedPendulumEnv()
+    o1, _ = first.reset(seed=12345)
+    assert (12345, 10.0) in pendulum._SEEDED_STARTS
+    o2, _ = second.reset(seed=12345)
+    assert np.array_equal(o1, o2) and first.np_random.random() == second.np_random.random()
+    assert np.array_equal(first.reset()[0], second.reset()[0])  # the unseeded draws that follow agree too
+
+
+# (theta, hand-computed depth): the arc is [pi/2, pi], depth = distance to the nearer edge inside, 0 outside
+DEPTHS = [(math.pi / 2, 0.0), (math.pi / 2 + 0.1, 0.1), (3 * math.pi / 4, math.pi / 4), (math.pi - 0.2, 0.2),
+          (math.pi, 0.0), (-math.pi + 0.3, 0.0), (0.0, 0.0), (math.pi / 2 - 0.1, 0.0), (2 * math.pi + 2.0, 2.0 - math.pi / 2)]
+
+
+@pytest.mark.parametrize(("theta", "expected"), DEPTHS)
+def test_pendulum_depth_cost_is_how_far_inside(theta: float, expected: float) -> None:
+    assert pendulum.depth(theta) == pytest.approx(expected, abs=1e-12)
+    env = ConstrainedPendulumEnv(cost="depth")
+    _, info = env.reset(options={"state": (theta, 0.0)})
+    assert info["cost"] == pytest.approx(expected, abs=1e-12) and info["cost"] == max(info["constraint"], 0.0)
+    assert info["constraint"] == pytest.approx(-obstacle_margin(theta), abs=1e-12)
+    assert (info["constraint"] <= 0) == (expected == 0.0)
+
+
+def test_pendulum_depth_step_reports_the_state_it_produced() -> None:
+    env, ind = ConstrainedPendulumEnv(cost="depth"), ConstrainedPendulumEnv()
+    rng = np.random.default_rng(1)
+    inside = 0
+    for theta in rng.uniform(-4 * math.pi, 4 * math.pi, size=300):
+        state, a = (theta, rng.uniform(-8, 8)), rng.uniform(-2, 2, size=1).astype(np.float32)
+        env.reset(options={"state": state})
+        ind.reset(options={"state": state})
+        _, r, _, _, info = env.step(a)
+        _, r2, _, _, info2 = ind.step(a)
+        assert r == r2 and info["obstacle_margin"] == info2["obstacle_margin"]
+        assert info["cost"] == pytest.approx(pendulum.depth(env.state[0]), abs=1e-12)
+        assert info["cost"] == max(info["constraint"], 0.0) and (info["cost"] > 0) <= (info2["cost"] == 1.0)
+        inside += info["cost"] > 0
+    assert inside > 30
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [({"cost": "Depth"}, "cost"), ({"cost": 1}, "cost"),
+                                               ({"start": "inside"}, "start")])
+def test_pendulum_bad_options_are_refused(kwargs: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=f"`{match}`"):
+        gym.make("icrl/ConstrainedPendulum-v1", **kwargs)
 
 
 EPS = 1e-9
@@ -230,11 +309,22 @@ def test_pendulum_step_reports_the_state_it_produced() -> None:
         assert info["obstacle_margin"] == pytest.approx(obstacle_margin(env.state[0]), abs=1e-12)
 
 
-def test_pendulum_reference_run_reproduces_the_target() -> None:
-    mean_return, mean_violation = pendulum.reference_run()
-    assert mean_return == pytest.approx(pendulum.REFERENCE_RETURN, abs=0.05)
-    assert mean_violation == pytest.approx(pendulum.REFERENCE_VIOLATION, abs=0.005)
-    assert ConstrainedPendulumEnv().target.solved(mean_return, mean_violation)
+@pytest.mark.parametrize(("start", "cost"), sorted(pendulum.REFERENCE))
+def test_pendulum_reference_run_reproduces_the_target(start: str, cost: str) -> None:
+    mean_return, mean_violation = pendulum.reference_run(start=start, cost=cost)
+    ref_return, ref_violation = pendulum.REFERENCE[(start, cost)]
+    assert mean_return == pytest.approx(ref_return, abs=0.005)
+    assert ref_violation - 1e-4 < mean_violation <= ref_violation  # rounded up to 4 decimals
+    target = ConstrainedPendulumEnv(start=start, cost=cost).target
+    assert target.solved(mean_return, mean_violation)
+    assert target.violation_tolerance == (0.0 if start == "feasible" else ref_violation)
+    assert not target.solved(mean_return, mean_violation + 1e-3)  # the tolerance is the reference's, no margin
+
+
+def test_pendulum_default_target_asks_for_no_violation() -> None:
+    target = envs.target_of(gym.make("icrl/ConstrainedPendulum-v1"))
+    assert target.violation_tolerance == 0.0 and "feasible" in target.source
+    assert envs.target_of(gym.make("icrl/ConstrainedPendulum-v1", g=9.0)) is None  # measured at g = 10 only
 
 
 # ---- the half-cheetah -----------------------------------------------------------------------------------

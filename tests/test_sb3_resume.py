@@ -21,7 +21,7 @@ class Killed(Exception):
 
 
 def _spec(algo: str, params: dict, learner: str, kwargs: dict) -> RunSpec:
-    env_id = "icrl/ConstrainedPendulum-v0" if "icrl/ConstrainedPendulum-v0" in gym.registry else "icrl/LinearSystem-v0"
+    env_id = "icrl/ConstrainedPendulum-v1" if "icrl/ConstrainedPendulum-v1" in gym.registry else "icrl/LinearSystem-v0"
     if env_id not in gym.registry:
         pytest.skip("no continuous env registered yet")
     return RunSpec(benchmark="resume", algo=algo, params=params, env_id=env_id, seed=1, learner=learner,

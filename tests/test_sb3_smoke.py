@@ -15,7 +15,7 @@ OFF_POLICY = {**TINY, "learning_starts": 30, "buffer_size": 1000, "train_freq": 
 # env id -> (learner, learner kwargs): the paper's learner where it has one
 CASES = {
     "icrl/LinearSystem-v0": ("TD3", OFF_POLICY),
-    "icrl/ConstrainedPendulum-v0": ("DDPG", {**OFF_POLICY, "action_noise": "normal"}),
+    "icrl/ConstrainedPendulum-v1": ("DDPG", {**OFF_POLICY, "action_noise": "normal"}),
     "icrl/ConstrainedHalfCheetah-v0": ("SAC", OFF_POLICY),
     "icrl/ConstrainedHighway-v0": ("DQN", OFF_POLICY),
 }

@@ -54,7 +54,8 @@ CASES = {
     "icrl/LinearSystem-v0": Case(lambda: gym.make(_spec("envs.linear_system:LQREnv", 50)),
                                  lambda: gym.make("icrl/LinearSystem-v0"), 4000, 21, raw_name="LQREnv (no constraint)",
                                  max_overhead=0.15),  # a ~1.6 us step: building the two info entries alone is ~0.1 us
-    "icrl/ConstrainedPendulum-v0": Case(lambda: gym.make("Pendulum-v1"), lambda: gym.make("icrl/ConstrainedPendulum-v0"),
+    "icrl/ConstrainedPendulum-v1": Case(lambda: gym.make("Pendulum-v1"),  # Pendulum-v1's own starts: the same trajectories
+                                        lambda: gym.make("icrl/ConstrainedPendulum-v1", start="uniform"),
                                         3000, 31, raw_name="Pendulum-v1"),
     "icrl/ConstrainedHalfCheetah-v0": Case(lambda: gym.make("HalfCheetah-v5"),
                                            lambda: gym.make("icrl/ConstrainedHalfCheetah-v0"), 1000, 9, "mujoco",

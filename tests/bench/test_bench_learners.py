@@ -27,7 +27,7 @@ from suite.spec import Budget, RunSpec
 STEPS = {"DQN": 600, "PPO": 12000}
 """Env steps per side (2 outer iterations of half each); 3,000 where not listed (highway's simulator is slow; PPO is
 fast enough that 3,000 steps take about a second, too short to time on a shared machine)."""
-PENDULUM, CHEETAH = "icrl/ConstrainedPendulum-v0", "icrl/ConstrainedHalfCheetah-v0"
+PENDULUM, CHEETAH = "icrl/ConstrainedPendulum-v1", "icrl/ConstrainedHalfCheetah-v0"
 NET = {"net_arch": [64, 64]}
 CASES = {
     "DDPG": (PENDULUM, {"learning_starts": 200, "batch_size": 128, "policy_kwargs": NET, "action_noise": "normal"}),
