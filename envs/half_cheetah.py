@@ -12,6 +12,10 @@ returns and costs are not comparable numbers.
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 
@@ -24,10 +28,28 @@ RETURN_THRESHOLD = 500.0
 VIOLATION_TOLERANCE = 10.0
 """sum_t Relu(|v_x| - 1) per 1000-step episode: an average excess of 0.01 m/s per step."""
 _HALF_CHEETAH_STEP = HalfCheetahEnv.step
+_TOTAL_MASS = re.compile(r'\s+settotalmass="([^"]+)"')
 
 
 class ConstrainedHalfCheetahEnv(HalfCheetahEnv):
     """HalfCheetah-v5 with info["constraint"] = |x_velocity| - 1 and info["cost"] = Relu(|x_velocity| - 1)."""
+
+    def _initialize_simulation(self) -> tuple[Any, Any]:
+        """The model as MujocoEnv compiles it, but with the deprecated compiler attribute `settotalmass` done the way
+        MuJoCo's warning asks (mj_setTotalmass, then mj_setConst on the compiled model): the same masses, inertias and
+        constants bit for bit (a test compares every model array), without the warning each run used to print."""
+        import mujoco
+
+        text = Path(self.fullpath).read_text()
+        found = _TOTAL_MASS.search(text)
+        if found is None:
+            return super()._initialize_simulation()
+        model = mujoco.MjModel.from_xml_string(_TOTAL_MASS.sub("", text, count=1))
+        mujoco.mj_setTotalmass(model, float(found.group(1)))
+        mujoco.mj_setConst(model, mujoco.MjData(model))
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        return model, mujoco.MjData(model)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         """HalfCheetah-v5's step; its result is returned as it is, with h added to its own fresh info dict."""

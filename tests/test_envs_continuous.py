@@ -423,3 +423,18 @@ def test_highway_finite_model_is_a_tabular_model_of_the_scene(highway: gym.Env) 
     idle_next = np.unravel_index(int(np.argmax(model.P[start, 1])), grid.shape)
     assert idle_next == (highway.vehicle.speed_index, highway.vehicle.lane_index[2], 1)  # IDLE: one time step on
     assert np.isfinite(model.constrained_optimum().value)
+
+
+def test_half_cheetah_model_is_v5_bit_for_bit_without_the_settotalmass_warning() -> None:
+    pytest.importorskip("mujoco")
+    import subprocess
+    import sys
+
+    original, ours = gym.make("HalfCheetah-v5").unwrapped, gym.make("icrl/ConstrainedHalfCheetah-v0").unwrapped
+    arrays = [n for n in dir(original.model) if not n.startswith("_") and isinstance(getattr(original.model, n), np.ndarray)]
+    assert len(arrays) > 50 and original.model.body_mass.sum() == pytest.approx(14.0)
+    for name in arrays:
+        assert np.array_equal(getattr(original.model, name), getattr(ours.model, name)), name
+    code = "import gymnasium as gym, envs; gym.make('icrl/ConstrainedHalfCheetah-v0').reset(seed=0)"
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "settotalmass" not in run.stderr + run.stdout
