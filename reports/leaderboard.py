@@ -102,10 +102,10 @@ def _num(x: float, digits: int = 3) -> str:
     return "—" if x is None or not math.isfinite(x) else f"{x:.{digits}g}"
 
 
-def format_convergence(value: float, K: int, censored_all: bool = False, lower: bool = False) -> str:
+def format_convergence(value: float, K: int, lower: bool = False) -> str:
     """An outer-iteration count; "≥ x" when the statistic depends on censored runs (a lower bound); "> K-1" (no
     iterate up to the last one, k = K-1, converged for good) when it lands wholly on censored runs, which count as K."""
-    if censored_all or (math.isfinite(value) and value >= K):
+    if math.isfinite(value) and value >= K:
         return f"> {K - 1}"
     if not math.isfinite(value):
         return "—"
@@ -128,7 +128,8 @@ def _with_interval(point: str, lo: str, hi: str) -> str:
 
 def iqm_label(board: pd.DataFrame) -> str:
     """What the IQM columns hold: with fewer than 4 seeds a 25 % trimmed mean trims nothing, so it is the mean."""
-    few = board.seeds < IQM_MIN_SEEDS
+    finished = board[board.seeds > 0]  # a configuration whose runs all failed has no statistic to name
+    few = finished.seeds < IQM_MIN_SEEDS
     if few.all():
         return "mean"
     return "IQM (mean below 4 seeds)" if few.any() else "IQM"

@@ -11,7 +11,7 @@ RETURN_DEFINITIONS = {
     "policy-iteration": "discounted value E[Σ_t γ^t r_t] of the final policy from the start distribution p0 (exact, "
                         "no sampling)",
 }
-SAMPLED_RETURN = "undiscounted episode return Σ_t r_t, mean over the evaluation episodes (deterministic policy)"
+SAMPLED_RETURN = "undiscounted episode return Σ_t r_t, mean over {episodes} evaluation episodes (deterministic policy)"
 NO_TARGET = "no target declared: convergence is undefined (n/a) and \"meets constraint\" means zero final violation"
 _ERROR_CHARS = 200
 
@@ -38,11 +38,13 @@ def target_line(runs: pd.DataFrame) -> str:
 def return_line(runs: pd.DataFrame) -> str:
     """What the "final return" column holds for the learners of one env's runs (one definition per learner)."""
     learners = sorted(runs.learner.unique()) if "learner" in runs else []
-    texts = {name: RETURN_DEFINITIONS.get(name, SAMPLED_RETURN) for name in learners}
+    counts = sorted(runs.budget_eval_episodes.unique()) if "budget_eval_episodes" in runs else []
+    sampled = SAMPLED_RETURN.format(episodes="/".join(map(str, counts)) or "the")
+    texts = {name: RETURN_DEFINITIONS.get(name, sampled) for name in learners}
     by_text: dict[str, list[str]] = {}
     for name, text in texts.items():
         by_text.setdefault(text, []).append(name)
-    return "; ".join(f"{', '.join(names)}: {text}" for text, names in by_text.items()) or SAMPLED_RETURN
+    return "; ".join(f"{', '.join(names)}: {text}" for text, names in by_text.items()) or sampled
 
 
 def env_notes(runs: pd.DataFrame) -> list[tuple[str, str]]:

@@ -6,9 +6,8 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from suite.errors import SpecError
 from suite.registry import ALGORITHMS
-from suite.spec import load_preset
+from suite.spec import load_preset, preset_names
 
 STALE = " (not in preset)"
 """Appended to the config label of a run the preset no longer names, shown only with --all-runs."""
@@ -23,13 +22,12 @@ class Selection:
 
 
 def preset_selection(name: str) -> Selection | None:
-    """The selection of preset `name` (a shipped name or a .toml path); None when `name` is no loadable preset (a
-    benchmark in the store whose preset is gone, say). A preset whose algorithms cannot be resolved is an error that
-    says which `--import` it needs."""
-    try:
-        preset = load_preset(name)
-    except (KeyError, SpecError):
+    """The selection of preset `name` (a shipped name or a .toml path); None when `name` is a plain benchmark name that
+    no shipped preset has (a benchmark from a preset file given by name). A missing or broken preset file, or a preset
+    whose algorithms cannot be resolved (an `--import` missing), is an error."""
+    if not name.endswith(".toml") and "/" not in name and name not in preset_names():
         return None
+    preset = load_preset(name)  # a path that is no preset file is the user's mistake: say so
     try:
         specs = preset.expand(resolve=ALGORITHMS.resolve)
     except (KeyError, TypeError, ValueError) as exc:

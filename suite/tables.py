@@ -3,7 +3,9 @@
 A *configuration* is everything in a run's spec except its seed: `config_id` hashes it, and `config` labels it
 with the algorithm and every spec field that varies within its (benchmark, env), so that nothing that differs is
 pooled and labels stay unique. Spec fields are flattened into columns for a pandas user: `params.<name>`,
-`learner_kwargs.<name>`, `env_kwargs.<name>` and `budget_<field>`, NaN where a field does not apply.
+`learner_kwargs.<name>`, `env_kwargs.<name>` and `budget_<field>`, NaN where a field does not apply. `rho0` is the
+rho that pi_0 was trained with (the first record's; 0 for the Lagrangian and fixed penalties), `c_rho` the
+algorithm's parameter (NaN for algorithms without one).
 """
 
 from __future__ import annotations

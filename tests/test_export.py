@@ -1,4 +1,4 @@
-"""`icrl-bench export`: the CSV carries every spec field that tells runs apart, NaN only where a field does not apply."""
+"""`icrl-bench export` and `report` from the command line: spec fields in the CSV, a preset report's runs and imports."""
 
 import math
 
@@ -27,3 +27,17 @@ def test_export_tells_configurations_apart(tmp_path, capsys):
         assert frame.at["al-rl", "c_rho"] == 1.0 and math.isnan(frame.at["reward-shaping", "c_rho"])
         assert frame.at["reward-shaping", "params.c"] == 1.0 and math.isnan(frame.at["al-rl", "params.c"])
         assert frame.config_id.nunique() == 2 and list(frame.budget_iterations) == [2, 3]
+
+
+def test_report_of_a_preset_names_its_imports_and_hides_stale_runs_unless_asked(tmp_path, capsys):
+    results = str(tmp_path / "r")
+    assert main(["run", "tabular", "--seeds", "1", "--algo", "reward-shaping", "--results", results, "--quiet"]) == 0
+    stale = RunSpec("tabular", "reward-shaping", ALGORITHMS.resolve("reward-shaping", {"c": 77.0}), "icrl/Grid-v0", 0,
+                    Budget(2))
+    assert execute(stale, ResultsStore(results)) == "done"
+    out = tmp_path / "rep"
+    assert main(["--import", "json", "report", results, "--benchmark", "tabular", "--out", str(out)]) == 0
+    text = (out / "leaderboard.md").read_text()
+    assert "icrl-bench --import json report" in text and "c=77" not in text and "reward-shaping c=1" in text
+    assert main(["report", results, "--benchmark", "tabular", "--all-runs", "--out", str(out)]) == 0
+    assert "| reward-shaping c=77 K=2 (not in preset) |" in (out / "leaderboard.md").read_text()  # its budget differs too

@@ -270,3 +270,21 @@ def test_a_preset_report_shows_only_its_current_configurations_unless_asked(tmp_
     text = build_report(s, tmp_path / "b", benchmark="tabular", all_runs=True, imports=["my_algos"])[0].read_text()
     assert "rho0=123 (not in preset)" in text and "- **not in preset**: 1 runs" in text
     assert "icrl-bench --import my\\_algos report" in text and "--benchmark tabular --all-runs" in text
+
+
+def test_each_env_section_says_which_return_its_learners_report(tmp_path: Path) -> None:
+    s = ResultsStore(tmp_path / "r")
+    for seed in range(2):  # one env, two learners: the exact solver's discounted value beside an SB3 episode return
+        add_run(s, "al-rl", {"rho0": 0.5}, seed, [False, True, True])
+        add_run(s, "al-rl", {"rho0": 0.5}, seed, [False, True, True], learner="PPO")
+    text = build_report(s, tmp_path / "out")[0].read_text()
+    assert ("- **final return**: PPO: undiscounted episode return Σ\\_t r\\_t, mean over 5 evaluation episodes "
+            "(deterministic policy); policy-iteration: discounted value") in text
+    assert "| al-rl rho0=0.5 learner=PPO |" in text and "| al-rl rho0=0.5 learner=policy-iteration |" in text
+
+
+def test_a_preset_path_that_is_no_file_is_an_error_not_an_unfiltered_report(tmp_path: Path) -> None:
+    s = ResultsStore(tmp_path / "r")
+    add_run(s, "al-rl", {"rho0": 0.5}, 0, [False, True, True])
+    with pytest.raises(ValueError, match="does not exist"):
+        build_report(s, tmp_path / "out", benchmark=str(tmp_path / "gone.toml"))
