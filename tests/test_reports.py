@@ -288,3 +288,12 @@ def test_a_preset_path_that_is_no_file_is_an_error_not_an_unfiltered_report(tmp_
     add_run(s, "al-rl", {"rho0": 0.5}, 0, [False, True, True])
     with pytest.raises(ValueError, match="does not exist"):
         build_report(s, tmp_path / "out", benchmark=str(tmp_path / "gone.toml"))
+
+
+def test_runs_of_one_env_judged_by_different_targets_say_so(tmp_path: Path) -> None:
+    s = ResultsStore(tmp_path / "r")
+    add_run(s, "al-rl", {"rho0": 0.5}, 0, [False, True, True], target=(-3.0, 0.5))
+    add_run(s, "al-rl", {"rho0": 0.5}, 1, [False, True, True], target=(-1.0, 0.0))  # the env's target changed since
+    text = build_report(s, tmp_path / "out")[0].read_text()
+    assert ("- **target**: return ≥ -3, violation ≤ 0.5 (al-rl rho0=0.5); return ≥ -1, violation ≤ 0 (al-rl rho0=0.5)"
+            in text)
