@@ -36,12 +36,20 @@ def family_frame(runs: pd.DataFrame, reps: int = REPS, seed: int = SEED) -> pd.D
     return pd.DataFrame(rows)
 
 
+def _baseline(runs: pd.DataFrame) -> pd.Series:
+    """The Lagrangian runs started at λ0 = 0 (the baseline; those started elsewhere are AL-RL's λ0-matched controls,
+    compared pair by pair in claim C4, and would blur the pool)."""
+    started_at_zero = runs.params.map(lambda p: float(p.get("lam0", 0.0)) == 0.0)
+    return (runs.algo == BASELINE) & started_at_zero
+
+
 def improvement_frame(runs: pd.DataFrame, reps: int = POI_REPS, seed: int = SEED) -> pd.DataFrame:
-    """One row per (benchmark, AL-RL configuration): P(it converges sooner than the Lagrangian) and P(it violates
-    less during training), averaged over the envs where both ran (all Lagrangian configurations pooled)."""
+    """One row per (benchmark, AL-RL configuration label): P(it converges sooner than the Lagrangian) and P(it violates
+    less during training), averaged over the envs where both ran (the Lagrangian configurations started at λ0 = 0
+    pooled)."""
     done, rows = normalised(runs), []
     for bench, b in done.groupby("benchmark", sort=True):
-        base = {env: g for env, g in b[b.algo == BASELINE].groupby("env_id")}
+        base = {env: g for env, g in b[_baseline(b)].groupby("env_id")}
         for config, g in b[b.algo == "al-rl"].groupby("config", sort=True):
             envs = [env for env in g.env_id.unique() if env in base]
             if not envs:

@@ -79,7 +79,8 @@ METHOD = [
                               f"of a family pooled over envs, bootstrap stratified by env ({REPS:,} resamples). "
                               f"Probability of improvement (rliable): P(X better than Y) on each env, the Mann-Whitney "
                               f"U statistic / (n_X n_Y), averaged over the envs where both ran, with X an AL-RL "
-                              f"configuration and Y every Lagrangian run ({POI_REPS:,} resamples)."),
+                              f"configuration and Y every Lagrangian run started at λ0 = 0 (the λ0-matched controls "
+                              f"are claim C4's; {POI_REPS:,} resamples)."),
     ("claims", "computed from the runs, per benchmark and env, never written by hand. Convergence counts a censored "
                "run as K; lower convergence and training violation are better. C1, C2: Kendall's τ-b between ρ0 and the "
                "metric over every run of an AL-RL ρ0 grid (the other parameters equal), the Lagrangian with the same λ0 "

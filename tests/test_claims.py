@@ -195,3 +195,12 @@ def test_the_report_opens_on_claims_puts_exact_envs_first_and_smoke_last(tmp_pat
     rows = [line for line in claims.splitlines() if line.startswith("| C1")]
     assert len(rows) == 2 and "| icrl/Grid-v0 |" in rows[1] and "| supported |" in rows[1]
     assert "| icrl/ConstrainedPendulum-v0 |" in rows[0] and "| no verdict (smoke run) |" in rows[0]
+
+
+def test_the_improvement_table_pools_only_lagrangians_started_at_zero():
+    from reports.aggregate import improvement_frame
+
+    rows = [_run("al-rl", {"rho0": 1.0, "c_rho": 1.0, "lr": 0.01, "lam0": 0.0}, s, 2.0, 1.0) for s in range(3)]
+    rows += [_run("lagrangian", {"lr": 0.01, "lam0": 0.0}, s, 9.0, 9.0) for s in range(3)]
+    control = [_run("lagrangian", {"lr": 0.01, "lam0": -0.5}, s, 1.0, 0.5) for s in range(3)]  # faster than AL-RL
+    assert improvement_frame(pd.DataFrame(rows + control), reps=50).p_conv.tolist() == [1.0]
