@@ -236,7 +236,7 @@ def _env_claims(done: pd.DataFrame, tolerance: float, reps: int, poi_reps: int, 
                          key=lambda c: c[2].label)
         als = [(p, grp) for a, p, grp in configs if a == AL]
         lags = [(p, grp) for a, p, grp in configs if a == LAGRANGIAN]
-        shapes = [grp for a, _, grp in configs if a == SHAPING]
+        shapes = [(p, grp) for a, p, grp in configs if a == SHAPING]
         for grid in _families(als, lags):
             if len(grid) >= 2:
                 found |= {"C1", "C2", "C3"}
@@ -249,9 +249,9 @@ def _env_claims(done: pd.DataFrame, tolerance: float, reps: int, poi_reps: int, 
                 yield from _pairwise("C4", grp, control, BEATS, poi_reps, seed, f"{grp.label} vs {control.label}")
         if als and shapes:
             found.add("C5")
-            best = _best_shaping(shapes, tolerance)
+            c, best = _best_shaping(shapes, tolerance)
             for _, grp in als:
-                yield from _pairwise("C5", grp, best, BEATS, poi_reps, seed, f"{grp.label} vs best c: {best.label}")
+                yield from _pairwise("C5", grp, best, BEATS, poi_reps, seed, f"{grp.label} vs best c = {c:g}: {best.label}")
     for claim in CLAIMS:
         if claim not in found:
             yield _row(claim, "—", NOT_APPLICABLE, MISSING[claim])
@@ -266,13 +266,15 @@ def _too_large(family: dict[float, Group], reps: int, seed: int) -> Iterator[dic
                          comparison)
 
 
-def _best_shaping(shapes: list[Group], tolerance: float) -> Group:
-    """Reward shaping's best c: the best mean final return among the c whose final policies meet the constraint in
-    every seed; if none does, the least mean final violation."""
-    feasible = [g for g in shapes if _meets(g.runs, tolerance)]
+def _best_shaping(shapes: list[tuple[dict, Group]], tolerance: float) -> tuple[float, Group]:
+    """Reward shaping's best (c, configuration): the best mean final return among the c whose final policies meet the
+    constraint in every seed; if none does, the least mean final violation."""
+    feasible = [(p, g) for p, g in shapes if _meets(g.runs, tolerance)]
     if feasible:
-        return max(feasible, key=lambda g: (float(np.mean(_return(g.runs))), g.label))
-    return min(shapes, key=lambda g: (float(np.mean(g.runs.final_violation)), g.label))
+        p, g = max(feasible, key=lambda pg: (float(np.mean(_return(pg[1].runs))), pg[1].label))
+    else:
+        p, g = min(shapes, key=lambda pg: (float(np.mean(pg[1].runs.final_violation)), pg[1].label))
+    return float(p.get("c", math.nan)), g
 
 
 def claims_frame(runs: pd.DataFrame, tolerances: Mapping[str, float] | None = None, reps: int = REPS,

@@ -134,7 +134,7 @@ def iteration_figures(iterations: pd.DataFrame, out: Path, prefix: str, order: l
     optimum = iterations.optimum.dropna() if "optimum" in iterations else pd.Series(dtype=float)
     p_star = float(optimum.iloc[0]) if len(optimum) else None
     keep = _in(iterations, keep)
-    measured = "Σ_t E[Relu(g)]" if exact else "evaluated Σ_t Relu(g)"
+    measured = "Exact constraint violation Σ_t E[Relu(g)]" if exact else "Evaluated constraint violation Σ_t Relu(g)"
     figs = [
         Figure(_lineplot(iterations, "k", "eval_return", "outer iteration k", "return of π_k", "return vs iteration",
                          out / f"{prefix}_return.png", order, p_star, keep),
@@ -142,10 +142,11 @@ def iteration_figures(iterations: pd.DataFrame, out: Path, prefix: str, order: l
                f"{'Exact return' if exact else 'Evaluated return'} of each iterate π_k on the unshaped env; line: mean "
                f"over seeds, band: ± 1 std" + ("; dashed: the optimum p*." if p_star is not None else ".")
                + _second_panel(keep)),
-        Figure(_lineplot(iterations, "k", "eval_violation", "outer iteration k", f"violation {measured}",
+        Figure(_lineplot(iterations, "k", "eval_violation", "outer iteration k",
+                         "violation Σ_t E[Relu(g)]" if exact else "eval violation Σ_t Relu(g)",
                          "violation vs iteration", out / f"{prefix}_violation.png", order, keep=keep),
                "Violation vs outer iteration" + (" (paper Fig 3b)" if exact else ""),
-               f"Constraint violation {measured} of each iterate π_k; mean ± 1 std over seeds." + _second_panel(keep)),
+               f"{measured} of each iterate π_k; mean ± 1 std over seeds." + _second_panel(keep)),
     ]
     if "dual_gap" in iterations and "lambda" in iterations:
         moving = iterations.groupby("run_id")["lambda"].transform(lambda lam: lam.nunique() > 1).astype(bool)

@@ -111,7 +111,7 @@ def test_reward_shaping_at_its_best_feasible_c():
     frame = claims_frame(pd.DataFrame(rows), reps=100, poi_reps=100)
     c5 = frame[frame.claim == "C5"]
     # c = 0.1 has the best return but violates; c = 1 is the best return among those that meet the constraint
-    assert c5.comparison.str.contains("best c: reward-shaping c=1").all()
+    assert c5.comparison.str.contains("best c = 1: reward-shaping c=1").all()
     assert list(c5.verdict) == ["supported", "supported"]
 
 
