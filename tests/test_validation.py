@@ -115,7 +115,8 @@ PARAMETERS = [
     ('name = "reward-shaping"\nparams = {c = -2}', "`reward-shaping`: parameter `c` = -2.0 is out of range: it must be >= 0"),
     ('name = "al-rl"\nparams = { rho0 = "big" }', "`al-rl`: parameter `rho0` takes float (default 1.0), got 'big'"),
     ('name = "al-rl"\nparams = { rho0 = true }', "`al-rl`: parameter `rho0` takes float (default 1.0), got True"),
-    ('name = "al-rl"\nparams = {rho_0 = 1}', "`al-rl` has no parameter `rho_0`. Did you mean `rho0`? Valid: c_rho, lr, rho0"),
+    ('name = "al-rl"\nparams = {rho_0 = 1}',
+     "`al-rl` has no parameter `rho_0`. Did you mean `rho0`? Valid: c_rho, lam0, lr, rho0"),
     ('name = "al-rl"\ngrid = { lr = [0.1, -0.1] }', "`al-rl`: parameter `lr` = -0.1 is out of range: it must be > 0"),
 ]
 
