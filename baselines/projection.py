@@ -64,12 +64,19 @@ class LinearConstraintModel(nn.Module):
             return float(torch.mean((self.predict(x, a) - y) ** 2))
 
     def as_fn(self) -> ModelFn:
-        """The model as a numpy function obs -> (c (m,), W (m, dim a))."""
+        """The fitted model as a numpy function obs -> (c (m,), W (m, dim a)), its weights copied out of torch (float32).
+
+        Plain numpy: the layer runs once per step of every training and evaluation episode, where a torch call per
+        single observation cost about 0.2 ms and numpy's three small products cost a few microseconds."""
+        (w1, b1), (w2, b2), (w3, b3) = ((layer.weight.detach().numpy().copy(), layer.bias.detach().numpy().copy())
+                                        for layer in self.net if isinstance(layer, nn.Linear))
+        shape = (self.m, 1 + self.act_dim)
 
         def fn(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            with torch.no_grad():
-                c, w = self(torch.as_tensor(np.asarray(obs, dtype=np.float32).reshape(1, -1)))
-            return c[0].numpy().astype(np.float64), w[0].numpy().astype(np.float64)
+            x = np.asarray(obs, dtype=np.float32).reshape(-1)
+            h = np.maximum(w1 @ x + b1, 0.0)
+            out = (w3 @ np.maximum(w2 @ h + b2, 0.0) + b3).reshape(shape).astype(np.float64)
+            return out[:, 0], out[:, 1:]
 
         return fn
 
@@ -108,7 +115,7 @@ class ProjectionWrapper(gym.ActionWrapper):
         if isinstance(self.action_space, gym.spaces.Discrete):
             return self._shield(int(action), c, w)
         safe = project(action, c, w, self.margin)
-        if not np.allclose(safe, np.asarray(action, dtype=np.float64).reshape(-1)):
+        if np.abs(safe - np.asarray(action, dtype=np.float64).reshape(-1)).max() > 1e-8:
             self.projected_steps += 1
         space = self.action_space
         return np.clip(safe, space.low, space.high).astype(space.dtype).reshape(space.shape)

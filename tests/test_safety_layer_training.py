@@ -64,3 +64,21 @@ def test_buffer_add_takes_the_executed_action_from_info():
     discrete = SurrogateReplayBuffer(4, obs_space, gym.spaces.Discrete(5), device="cpu")
     discrete.add(zeros, zeros, np.array([[3]]), np.array([0.0]), np.array([False]), [{"cost": 0.0, "executed_action": 1}])
     assert discrete.actions[0, 0, 0] == 1
+
+
+def test_the_numpy_constraint_model_is_the_torch_one():
+    import torch
+
+    from baselines.projection import LinearConstraintModel
+
+    torch.manual_seed(0)
+    model = LinearConstraintModel(obs_dim=3, act_dim=2, n_constraints=2)
+    fn = model.as_fn()
+    obs = np.random.default_rng(0).normal(size=(20, 3)).astype(np.float32)
+    with torch.no_grad():
+        c, w = model(torch.as_tensor(obs))
+    for i in range(len(obs)):
+        ci, wi = fn(obs[i])
+        assert ci.shape == (2,) and wi.shape == (2, 2)
+        np.testing.assert_allclose(ci, c[i].numpy(), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(wi, w[i].numpy(), rtol=1e-5, atol=1e-6)
