@@ -1,0 +1,37 @@
+"""The shipped presets run what issue 11 asks: every family on every continuous env (quick), and the lam0 controls."""
+
+from suite.spec import load_preset
+
+FAMILIES = {"lagrangian", "al-rl", "reward-shaping", "unconstrained", "safety-layer"}
+
+
+def test_quick_runs_all_five_families_on_every_continuous_env_as_smoke_runs():
+    quick = load_preset("quick")
+    continuous = [exp for exp in quick.experiments if exp["env"] != "icrl/Grid-v0"]
+    assert {exp["env"] for exp in continuous} == {"icrl/LinearSystem-v0", "icrl/ConstrainedPendulum-v1",
+                                                  "icrl/ConstrainedHalfCheetah-v0", "icrl/ConstrainedHighway-v0"}
+    for exp in continuous:
+        assert {algo["name"] for algo in exp["algo"]} == FAMILIES, exp["env"]
+        assert exp.get("smoke") is True, exp["env"]
+    assert not any(exp.get("smoke") for exp in quick.experiments if exp["env"] == "icrl/Grid-v0")
+
+
+def _lam0_controls(exp: dict) -> tuple[list[float], list[float]]:
+    rho0 = [v for a in exp["algo"] if a["name"] == "al-rl" for v in a.get("grid", {}).get("rho0", [])]
+    lam0 = [v for a in exp["algo"] if a["name"] == "lagrangian" for v in a.get("grid", {}).get("lam0", [])]
+    return sorted(-r / 2 for r in rho0), sorted(lam0)
+
+
+def test_pendulum_runs_the_lam0_matched_lagrangian_for_each_rho0_on_both_costs():
+    experiments = load_preset("pendulum").experiments
+    assert [dict(exp.get("env_kwargs", {})) for exp in experiments] == [{}, {"cost": "depth"}]
+    for exp in experiments:
+        expected, found = _lam0_controls(exp)
+        assert expected == found and len(found) == 3
+    assert [a["name"] for a in experiments[0]["algo"]] == [a["name"] for a in experiments[1]["algo"]]
+
+
+def test_linear_names_both_safety_models():
+    (exp,) = load_preset("linear").experiments
+    models = [a.get("learner_kwargs", {}).get("safety_model") for a in exp["algo"] if a["name"] == "safety-layer"]
+    assert sorted(models) == ["exact", "learned"]
