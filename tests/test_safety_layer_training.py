@@ -82,3 +82,20 @@ def test_the_numpy_constraint_model_is_the_torch_one():
         assert ci.shape == (2,) and wi.shape == (2, 2)
         np.testing.assert_allclose(ci, c[i].numpy(), rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(wi, w[i].numpy(), rtol=1e-5, atol=1e-6)
+
+
+def test_safety_layer_run_differs_from_the_unconstrained_run_in_training_violation(tmp_path):
+    from suite.registry import ALGORITHMS
+    from suite.runner import execute
+    from suite.store import ResultsStore
+
+    store = ResultsStore(tmp_path)
+    kwargs = {"n_steps": 100, "batch_size": 50, "n_epochs": 2, "policy_kwargs": {"net_arch": [16]}}
+    runs = {}
+    for algo, extra in (("safety-layer", {"safety_model": "exact"}), ("unconstrained", {})):
+        spec = RunSpec(benchmark="t", algo=algo, params=ALGORITHMS.resolve(algo, {}), env_id=LINEAR, seed=5, learner="PPO",
+                       learner_kwargs={**kwargs, **extra}, budget=Budget(iterations=1, steps_per_iter=STEPS, eval_episodes=1))
+        assert execute(spec, store) == "done", store.run(spec).status().get("traceback")
+        runs[algo] = store.run(spec).records()[-1]
+    assert runs["safety-layer"].env_steps == runs["unconstrained"].env_steps == STEPS
+    assert runs["safety-layer"].train_violation < runs["unconstrained"].train_violation
