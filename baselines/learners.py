@@ -1,10 +1,20 @@
-"""Learner name -> algorithm class, and learner_kwargs parsed into suite options and constructor arguments."""
+"""Learner name -> algorithm class, and learner_kwargs parsed into suite options and constructor arguments.
+
+Names are SB3 / sb3-contrib class names (`SAC`), or `sbx:` and an SBX class name (`sbx:SAC`, JAX learners with SB3's
+API, installed by the `jax` extra).
+"""
 
 from __future__ import annotations
 
 import difflib
+import importlib.util
 import inspect
+import os
+import sys
+import warnings
+from collections.abc import Callable, Mapping, MutableMapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -16,6 +26,12 @@ from torch import nn
 from suite.errors import RegistryError, unknown
 
 _ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU, "gelu": nn.GELU}
+SBX_PREFIX = "sbx:"
+# XLA on CPU, so that a run's floats depend on its seed alone: without YNNPACK fusions (they split dots and reductions by
+# the number of cores the process may use: jaxlib 0.10.2 gave other floats under `taskset -c 0`), no fast math, and
+# Eigen on one thread (a worker has one core).
+JAX_XLA_FLAGS = ("--xla_cpu_experimental_ynn_fusion_type=", "--xla_cpu_enable_fast_math=false",
+                 "--xla_cpu_multi_thread_eigen=false")
 
 
 @dataclass(frozen=True)
@@ -33,7 +49,45 @@ class SuiteOptions:
     safety_margin: float = 0.0
 
 
-def _learner_classes() -> dict[str, type[BaseAlgorithm]]:
+def jax_cache_dir(environ: Mapping[str, str] = os.environ) -> Path:
+    """Where compiled XLA programs are kept between runs: `$XDG_CACHE_HOME/icrl-bench/jax` (~/.cache by default)."""
+    return Path(environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "icrl-bench" / "jax"
+
+
+def jax_environment(environ: MutableMapping[str, str] = os.environ) -> None:
+    """Set, before JAX is first imported, what repeatable CPU runs need (the CPU backend, JAX_XLA_FLAGS), and a
+    persistent compilation cache: without it every run compiles its learner's updates anew (6 to 16 s for a tiny SAC
+    here, against 0.6 s from the cache).
+
+    XLA reads its flags once, at backend start-up; a flag or cache setting the caller already gave is left as given."""
+    environ.setdefault("JAX_PLATFORMS", "cpu")
+    environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(jax_cache_dir(environ)))
+    environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    flags = environ.get("XLA_FLAGS", "").split()
+    given = {flag.split("=")[0] for flag in flags}
+    missing = [f for f in JAX_XLA_FLAGS if f.split("=")[0] not in given]
+    if missing and environ is os.environ and "jax" in sys.modules:
+        warnings.warn(f"JAX was imported before the suite set XLA_FLAGS; runs may not repeat exactly (missing {missing})",
+                      stacklevel=2)
+    environ["XLA_FLAGS"] = " ".join(flags + missing)
+
+
+def sbx_installed() -> bool:
+    """Whether the SBX learners (the `jax` extra) can be imported."""
+    return importlib.util.find_spec("sbx") is not None
+
+
+def _sbx_classes() -> dict[str, type[BaseAlgorithm]]:
+    """`sbx:<name>` -> class for every SBX learner; imports JAX (after `jax_environment`) only when asked for."""
+    if not sbx_installed():
+        return {}
+    jax_environment()
+    import sbx
+
+    return {SBX_PREFIX + name.lower(): getattr(sbx, name) for name in sbx.__all__}
+
+
+def _learner_classes(with_sbx: bool = True) -> dict[str, type[BaseAlgorithm]]:
     import sb3_contrib
     import stable_baselines3
 
@@ -43,18 +97,46 @@ def _learner_classes() -> dict[str, type[BaseAlgorithm]]:
             obj = getattr(module, attr)
             if isinstance(obj, type) and issubclass(obj, BaseAlgorithm):
                 found.setdefault(attr.lower(), obj)
-    return found
+    return found | _sbx_classes() if with_sbx else found
+
+
+def _display(key: str, cls: type) -> str:
+    """How a learner is named in a preset: `SAC`, `sbx:SAC`."""
+    return SBX_PREFIX + cls.__name__ if key.startswith(SBX_PREFIX) else cls.__name__
+
+
+def learner_names() -> list[str]:
+    """Every learner name a preset may give (SBX's only where the `jax` extra is installed)."""
+    return ["policy-iteration"] + sorted(_display(k, c) for k, c in _learner_classes().items())
 
 
 def learner_class(name: str) -> type[BaseAlgorithm]:
-    """The SB3 / sb3-contrib algorithm class called `name` (case-insensitive)."""
-    found = _learner_classes()
-    if name.lower() not in found:
-        close = difflib.get_close_matches(name.lower(), sorted(found), n=1)
-        hint = f" Did you mean `{found[close[0]].__name__}`?" if close else ""
-        known = ", ".join(sorted(c.__name__ for c in found.values()))
-        raise RegistryError(f"no learner `{name}`.{hint} Known: policy-iteration, {known}.")
-    return found[name.lower()]
+    """The SB3 / sb3-contrib algorithm class called `name`, or SBX's for `sbx:<name>` (case-insensitive)."""
+    key = name.lower()
+    sbx_name = key.startswith(SBX_PREFIX)
+    if sbx_name and not sbx_installed():
+        raise RegistryError(f"learner `{name}` needs the SBX learners: pip install 'icrl-bench[jax]'")
+    found = _learner_classes(with_sbx=sbx_name)
+    if key not in found:
+        found = _learner_classes()
+        close = difflib.get_close_matches(key, sorted(found), n=1)
+        hint = f" Did you mean `{_display(close[0], found[close[0]])}`?" if close else ""
+        raise RegistryError(f"no learner `{name}`.{hint} Known: {', '.join(learner_names())}.")
+    return found[key]
+
+
+def is_sbx(cls: type) -> bool:
+    """Whether `cls` is an SBX (JAX) learner."""
+    return cls.__module__.split(".")[0] == "sbx"
+
+
+def _activations(cls: type[BaseAlgorithm]) -> dict[str, Callable[..., Any]]:
+    """activation_fn names -> what `cls`'s policies take: torch modules for SB3, flax functions for SBX."""
+    if not is_sbx(cls):
+        return _ACTIVATIONS
+    import flax.linen as fnn
+
+    return {"relu": fnn.relu, "tanh": fnn.tanh, "elu": fnn.elu, "leaky_relu": fnn.leaky_relu, "gelu": fnn.gelu}
 
 
 class _SpaceProbe(gym.Env):
@@ -104,7 +186,7 @@ def learner_setup(name: str, raw: dict[str, Any], action_space: gym.Space) -> tu
     cls = learner_class(name)
     _check_options(cls, raw)
     if not _takes(cls, action_space):
-        able = sorted(c.__name__ for c in _learner_classes().values() if _takes(c, action_space))
+        able = sorted(_display(k, c) for k, c in _learner_classes().items() if _takes(c, action_space))
         raise TypeError(f"learner `{cls.__name__}` cannot act in the action space {action_space} "
                         f"({type(action_space).__name__}); learners that can: {', '.join(able)}")
     kwargs = dict(raw)
@@ -115,9 +197,10 @@ def learner_setup(name: str, raw: dict[str, Any], action_space: gym.Space) -> tu
     if "policy_kwargs" in kwargs:
         pk = dict(kwargs["policy_kwargs"])
         if isinstance(pk.get("activation_fn"), str):
-            if pk["activation_fn"].lower() not in _ACTIVATIONS:
-                raise unknown("activation_fn", pk["activation_fn"], _ACTIVATIONS)
-            pk["activation_fn"] = _ACTIVATIONS[pk["activation_fn"].lower()]
+            activations = _activations(cls)
+            if pk["activation_fn"].lower() not in activations:
+                raise unknown("activation_fn", pk["activation_fn"], activations)
+            pk["activation_fn"] = activations[pk["activation_fn"].lower()]
         kwargs["policy_kwargs"] = pk
     if opts.action_noise:
         noises = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}

@@ -223,7 +223,8 @@ class SB3Solver:
                  "projected_steps": self.projected_steps, **self.acc.counters()}
         (path / "sb3_solver.json").write_text(json.dumps(state))
         rng = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
-               "action_space": self.model.action_space.np_random.bit_generator.state}
+               "action_space": self.model.action_space.np_random.bit_generator.state,
+               "jax_key": getattr(self.model, "key", None)}  # SBX's PRNG key: its own load re-seeds it
         (path / "rng.pkl").write_bytes(pickle.dumps(rng))
 
     def load(self, path: Path) -> None:
@@ -244,6 +245,8 @@ class SB3Solver:
         np.random.set_state(rng["numpy"])
         random.setstate(rng["python"])
         self.model.action_space.np_random.bit_generator.state = rng["action_space"]
+        if rng.get("jax_key") is not None:
+            self.model.key = rng["jax_key"]
         self._cached = None
 
     def _restore_constraint_model(self, weights: Path) -> None:

@@ -27,6 +27,9 @@ def _cmd_list(args: argparse.Namespace) -> int:
     for env_id in envs.ICRL_IDS:
         spec = gym.spec(env_id)
         print(f"  {env_id:<32} {spec.entry_point}  (max_episode_steps={spec.max_episode_steps})")
+    from baselines.learners import learner_names
+
+    print("learners (`learner = ...` in a preset; sbx: ones with the `jax` extra):\n  " + ", ".join(learner_names()))
     print("presets:")
     for name in preset_names():
         preset = load_preset(name)

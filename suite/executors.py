@@ -1,14 +1,16 @@
 """Executors: where the runs of a benchmark compute. The store, not the executor, decides what still has to run.
 
 - `serial`: one run after another, in this process (the default; for debugging).
-- `process`: one fresh process per run, `--workers` at once (default: the number of cores), one BLAS/torch
-  thread each. Processes are forked from a forkserver that has the suite imported already, so a run
-  starts in tens of milliseconds; a worker exits with the command (SIGKILL included).
+- `process`: one fresh process per run, `--workers` at once (default: the number of cores), one BLAS/torch/XLA
+  thread each. Processes are forked from a forkserver that has the suite, the runs' algorithms and learner
+  libraries (torch and SB3, JAX and SBX) imported already, so a run starts in tens of milliseconds rather than the
+  seconds those imports take; a worker exits with the command (SIGKILL included).
 - `ray`: each run a Ray task with its resources declared (1 CPU; 1 GPU where the learner asks for cuda).
   `ray_address` joins a running cluster, otherwise a local Ray is started and shut down. Tasks write
   into the same results store, so on a cluster the store must be on a filesystem every node mounts.
 
-Every executor calls `started(spec)`, `progress(spec, info)` and `finished(spec, outcome)` from the
+The parallel executors start the longest runs first (`longest_first`), so that no core idles at the end while one
+long run finishes alone. Every executor calls `started(spec)`, `progress(spec, info)` and `finished(spec, outcome)` from the
 calling thread, stops starting runs once the stop flag is set, and enforces `run_timeout`: inside the
 run (the run's own traceback is recorded) and, as a backstop, by killing a run that does not respond.
 """
@@ -89,6 +91,50 @@ def worker_modules(specs: Sequence[RunSpec], imports: Sequence[str] = ()) -> lis
         if module not in modules and module != "__main__":
             modules.append(module)
     return modules
+
+
+def estimated_cost(spec: RunSpec) -> int:
+    """A run's work in env steps: training (steps per iteration x iterations) and evaluation (evaluations x episodes
+    x episode length); a tabular run (no steps) counts its iterations. Only the order of these numbers matters."""
+    budget = spec.budget
+    train = budget.iterations * budget.steps_per_iter
+    evaluations = budget.iterations + (train // budget.eval_every if budget.eval_every else 0)
+    horizon = spec.env_kwargs.get("max_episode_steps") or _max_episode_steps(spec.env_id)
+    return train + evaluations * budget.eval_episodes * horizon if train else budget.iterations
+
+
+def _max_episode_steps(env_id: str) -> int:
+    import gymnasium as gym
+
+    return int(gym.spec(env_id).max_episode_steps or 1) if env_id in gym.registry else 1
+
+
+def longest_first(specs: Sequence[RunSpec]) -> list[RunSpec]:
+    """`specs` by decreasing `estimated_cost`; equal costs keep their order (the sort is stable)."""
+    return sorted(specs, key=estimated_cost, reverse=True)
+
+
+def forkserver_preload(specs: Sequence[RunSpec]) -> list[str]:
+    """The modules the forkserver imports once for every worker: the suite, the runs' algorithms and learners."""
+    preload = PRELOAD + [m for m in worker_modules(specs) if m not in PRELOAD]
+    learners = {s.learner.lower() for s in specs} - {"policy-iteration"}
+    if learners:
+        preload += ["torch", "baselines.sb3_solver"]
+    if any(name.startswith("sbx:") for name in learners):
+        preload.append("sbx")
+    return preload
+
+
+def worker_environment(specs: Sequence[RunSpec]) -> dict[str, str]:
+    """The variables every worker starts with: one BLAS thread, and for SBX runs XLA's (see `jax_environment`)."""
+    env = {var: "1" for var in THREAD_VARS}
+    if any(s.learner.lower().startswith("sbx:") for s in specs):
+        from baselines.learners import jax_environment
+
+        full = dict(os.environ)
+        jax_environment(full)
+        env.update({k: v for k, v in full.items() if os.environ.get(k) != v})
+    return env
 
 
 def _prepare_worker(modules: Sequence[str], paths: Sequence[str]) -> None:
@@ -203,9 +249,8 @@ class ProcessExecutor:
 
     def _context(self, specs: Sequence[RunSpec]) -> Any:
         ctx = mp.get_context("forkserver")
-        preload = PRELOAD + (["torch"] if any(s.learner != "policy-iteration" for s in specs) else [])
-        ctx.set_forkserver_preload(preload)
-        with _env({var: "1" for var in THREAD_VARS}):
+        ctx.set_forkserver_preload(forkserver_preload(specs))
+        with _env(worker_environment(specs)):
             from multiprocessing import forkserver
 
             forkserver.ensure_running()  # the server, and so every worker, starts with one thread per library
@@ -215,7 +260,7 @@ class ProcessExecutor:
             finished: Finished, stop: StopFlag) -> None:
         ctx = self._context(specs)
         modules, paths = worker_modules(specs, self.imports), [p for p in sys.path if p]
-        queue: deque[RunSpec] = deque(specs)
+        queue: deque[RunSpec] = deque(longest_first(specs))
         running: list[_Slot] = []
         try:
             while queue or running:
@@ -318,7 +363,9 @@ class RayExecutor:
         import ray
         from ray.util.queue import Empty, Queue
 
-        runtime_env = {"env_vars": {var: "1" for var in THREAD_VARS}}
+        env_vars = worker_environment(specs)
+        env_vars.pop("JAX_COMPILATION_CACHE_DIR", None)  # each node keeps its own cache (under its own home)
+        runtime_env = {"env_vars": env_vars}
         own = not ray.is_initialized()
         if own:
             if self.address:
@@ -332,7 +379,7 @@ class RayExecutor:
             modules, paths = worker_modules(specs, self.imports), [p for p in sys.path if p]
             refs = {task.options(**ray_resources(spec)).remote(spec.to_dict(), str(store.root), modules, paths,
                                                                self.run_timeout, str(stop.path), events): spec
-                    for spec in specs}
+                    for spec in longest_first(specs)}
             by_id = {spec.run_id: spec for spec in specs}
             t0: dict[str, float] = {}
             try:

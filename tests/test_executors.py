@@ -264,3 +264,46 @@ def test_two_commands_on_one_store_never_run_a_run_twice(tmp_path: Path) -> None
     assert sum(done) == 6
     last = [json.loads((results / "twice" / i / "iterations.jsonl").read_text().splitlines()[-1]) for i in states]
     assert all(row["k"] == 19 for row in last)
+
+
+def _deep(steps: int, iterations: int, episodes: int, seed: int = 0, learner: str = "SAC") -> RunSpec:
+    return RunSpec(benchmark="order", algo="unconstrained", params={}, env_id="icrl/LinearSystem-v0", seed=seed,
+                   budget=Budget(iterations=iterations, steps_per_iter=steps, eval_episodes=episodes), learner=learner,
+                   env_kwargs={"max_episode_steps": 50})
+
+
+def test_longest_runs_are_scheduled_first_and_ties_keep_their_order() -> None:
+    from suite.executors import estimated_cost, longest_first
+
+    short, long_train, many_evals, tie = _deep(100, 2, 1), _deep(1000, 4, 1), _deep(100, 2, 30), _deep(100, 2, 1, seed=1)
+    assert estimated_cost(long_train) == 4 * 1000 + 4 * 50 and estimated_cost(many_evals) == 200 + 2 * 30 * 50
+    assert longest_first([short, tie, many_evals, long_train]) == [long_train, many_evals, short, tie]
+    tabular = [_spec(iterations=3), _spec(iterations=9, seed=1), _spec(iterations=5, seed=2)]
+    assert [s.budget.iterations for s in longest_first(tabular)] == [9, 5, 3]
+
+
+def test_the_process_executor_starts_the_longest_run_first(tmp_path: Path) -> None:
+    from suite.executors import ProcessExecutor, StopFlag
+
+    specs = [_spec(iterations=2, seed=0), _spec(iterations=6, seed=1), _spec(iterations=4, seed=2)]
+    started: list[int] = []
+    outcomes: dict[int, str] = {}
+    store = ResultsStore(tmp_path)
+    ProcessExecutor(workers=1).run(specs, store, lambda s: started.append(s.budget.iterations), lambda s, i: None,
+                                   lambda s, o: outcomes.update({s.budget.iterations: o}), StopFlag.create(tmp_path))
+    assert started == [6, 4, 2] and outcomes == {6: "done", 4: "done", 2: "done"}
+
+
+def test_workers_get_one_thread_and_the_learners_preloaded() -> None:
+    from suite.executors import PRELOAD, forkserver_preload, worker_environment
+
+    tabular = [_spec()]
+    assert forkserver_preload(tabular)[: len(PRELOAD)] == PRELOAD and "torch" not in forkserver_preload(tabular)
+    assert "test_executors" in forkserver_preload(tabular)  # the algorithm's own module, imported once for all
+    assert {"torch", "baselines.sb3_solver"} <= set(forkserver_preload([_deep(10, 1, 1)]))
+    assert "sbx" not in forkserver_preload([_deep(10, 1, 1)])
+    assert "sbx" in forkserver_preload([_deep(10, 1, 1, learner="sbx:SAC")])
+    env = worker_environment([_deep(10, 1, 1, learner="sbx:SAC")])
+    assert env["OMP_NUM_THREADS"] == env["OPENBLAS_NUM_THREADS"] == "1" and env.get("JAX_PLATFORMS", "cpu") == "cpu"
+    assert "--xla_cpu_multi_thread_eigen=false" in env.get("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
+    assert "XLA_FLAGS" not in worker_environment(tabular)

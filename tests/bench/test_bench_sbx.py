@@ -1,0 +1,99 @@
+"""SBX (JAX) learners: the suite's cost over bare SBX `model.learn`, and SBX against SB3 on each deep preset's learner.
+
+Run: .tox/py311/bin/pytest tests/bench/test_bench_sbx.py --benchmark-enable -s  (alone on the machine: it times)
+With --benchmark-disable each case runs once at a tiny size (300 steps), to check that it works, not to time it.
+Both comparisons reuse test_bench_learners' two sides: `_bare` (build env and model, `model.learn`) and `_suite`
+(Algorithm 1's loop over 2 iterations, its evaluation time taken out). Sides alternate, the fastest of the rounds
+counts, and JAX compiles from its persistent cache after the first round, as a benchmark's second run would.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import pytest
+from test_bench_learners import PENDULUM, _bare, _suite
+
+from baselines.learners import sbx_installed
+from suite.spec import load_preset
+
+pytestmark = pytest.mark.skipif(not sbx_installed(), reason="the SBX learners need the `jax` extra")
+
+STEPS, TINY_STEPS, ROUNDS = 3000, 300, 3
+NET = {"net_arch": [64, 64]}
+OVERHEAD = {
+    "sbx:SAC": (PENDULUM, {"learning_starts": 200, "batch_size": 128, "policy_kwargs": NET}),
+    "sbx:TD3": (PENDULUM, {"learning_starts": 200, "batch_size": 128, "policy_kwargs": NET, "action_noise": "normal"}),
+    "sbx:PPO": (PENDULUM, {"n_steps": 500, "batch_size": 100, "n_epochs": 5, "policy_kwargs": NET}),
+}
+DEEP_PRESETS = ("pendulum", "cheetah", "highway", "linear", "paper")
+RESULTS: dict[str, dict[str, float]] = {}
+
+
+def _sized(kwargs: dict, steps: int) -> dict:
+    """The preset's learner_kwargs with learning_starts capped at a third of `steps`, so that most steps train."""
+    kwargs = dict(kwargs)
+    if "learning_starts" in kwargs:
+        kwargs["learning_starts"] = min(int(kwargs["learning_starts"]), steps // 3)
+    if "n_steps" in kwargs:
+        kwargs["n_steps"] = min(int(kwargs["n_steps"]), steps // 2)
+        kwargs["batch_size"] = min(int(kwargs.get("batch_size", 64)), kwargs["n_steps"])
+    return kwargs
+
+
+def _print(title: str, columns: tuple[str, str, str]) -> None:
+    print(f"\n{title:48} {columns[0]:>12} {columns[1]:>12} {columns[2]:>9}")
+    for name, row in RESULTS.items():
+        if row["table"] == title:
+            print(f"{name:48} {row['a']:12.1f} {row['b']:12.1f} {row['ratio']:9.3f}")
+
+
+@pytest.mark.parametrize("learner", list(OVERHEAD))
+def test_suite_overhead_over_bare_sbx(benchmark, tmp_path_factory, learner):
+    env_id, kwargs = OVERHEAD[learner]
+    steps = TINY_STEPS if benchmark.disabled else STEPS
+    kwargs = _sized(kwargs, steps)
+    bare, suite = [], []
+
+    def both() -> None:
+        bare.append(_bare(env_id, learner, kwargs, steps))
+        wall, evaluation = _suite(env_id, learner, kwargs, steps, tmp_path_factory.mktemp(learner.replace(":", "-")))
+        suite.append(wall - evaluation)
+
+    benchmark.pedantic(both, rounds=1 if benchmark.disabled else ROUNDS, iterations=1)
+    row = {"table": "suite vs bare SBX (steps/s)", "a": steps / min(bare), "b": steps / min(suite)}
+    row["ratio"] = row["b"] / row["a"]
+    RESULTS[f"{learner} {env_id}"] = row
+    benchmark.extra_info.update(bare=row["a"], suite=row["b"], suite_over_bare=row["ratio"], steps=steps)
+    _print("suite vs bare SBX (steps/s)", ("bare", "suite", "suite/bare"))
+    assert min(bare) > 0 and min(suite) > 0
+
+
+def _preset_learner(name: str) -> tuple[str, str, dict]:
+    """(env id, learner, learner_kwargs) of the preset's first deep experiment."""
+    from suite.registry import ALGORITHMS
+
+    spec = next(s for s in load_preset(name).expand(resolve=ALGORITHMS.resolve) if s.learner != "policy-iteration")
+    return spec.env_id, spec.learner, dict(spec.learner_kwargs)
+
+
+@pytest.mark.parametrize("preset", DEEP_PRESETS)
+def test_sbx_against_sb3_on_the_preset_learner(benchmark, tmp_path_factory, preset):
+    env_id, learner, kwargs = _preset_learner(preset)
+    if env_id not in gym.registry:
+        pytest.skip(f"{env_id} is not registered here")
+    steps = TINY_STEPS if benchmark.disabled else STEPS
+    kwargs = _sized(kwargs, steps)
+    sb3, sbx = [], []
+
+    def both() -> None:
+        for name, times in ((learner, sb3), ("sbx:" + learner, sbx)):
+            wall, evaluation = _suite(env_id, name, kwargs, steps, tmp_path_factory.mktemp(name.replace(":", "-")))
+            times.append(wall - evaluation)
+
+    benchmark.pedantic(both, rounds=1 if benchmark.disabled else ROUNDS, iterations=1)
+    row = {"table": "SBX vs SB3 through the suite (steps/s)", "a": steps / min(sb3), "b": steps / min(sbx)}
+    row["ratio"] = row["b"] / row["a"]
+    RESULTS[f"{preset}: {learner} {env_id}"] = row
+    benchmark.extra_info.update(sb3=row["a"], sbx=row["b"], sbx_over_sb3=row["ratio"], steps=steps, learner=learner)
+    _print("SBX vs SB3 through the suite (steps/s)", ("SB3", "SBX", "SBX/SB3"))
+    assert min(sb3) > 0 and min(sbx) > 0
