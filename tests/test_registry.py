@@ -11,7 +11,7 @@ from suite.registry import ALGORITHMS, Registry, RegistryError
 
 def test_builtins_are_registered_with_their_defaults():
     assert {"al-rl", "lagrangian", "reward-shaping", "safety-layer", "unconstrained"} <= set(ALGORITHMS.names())
-    assert dict(ALGORITHMS.get("al-rl").defaults) == {"rho0": 1.0, "c_rho": 1.0, "lr": 0.01}
+    assert dict(ALGORITHMS.get("al-rl").defaults) == {"rho0": 1.0, "c_rho": 1.0, "lr": 0.01, "lam0": 0.0}
 
 
 def test_unknown_name_suggests_the_closest_and_lists_all():
@@ -20,7 +20,7 @@ def test_unknown_name_suggests_the_closest_and_lists_all():
 
 
 def test_unknown_parameter_is_rejected_with_the_valid_list():
-    expected = "`al-rl` has no parameter `rho_0`. Did you mean `rho0`? Valid: c_rho, lr, rho0."
+    expected = "`al-rl` has no parameter `rho_0`. Did you mean `rho0`? Valid: c_rho, lam0, lr, rho0."
     with pytest.raises(RegistryError, match=re.escape(expected)):
         ALGORITHMS.resolve("al-rl", {"rho_0": 1.0})
 
