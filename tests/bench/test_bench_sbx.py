@@ -1,7 +1,7 @@
 """SBX (JAX) learners: the suite's cost over bare SBX `model.learn`, and SBX against SB3 on each deep preset's learner.
 
 Run: .tox/py311/bin/pytest tests/bench/test_bench_sbx.py --benchmark-enable -s  (alone on the machine: it times)
-With --benchmark-disable each case runs once at a tiny size (300 steps), to check that it works, not to time it.
+With --benchmark-disable each case runs once at a tiny size (400 steps), to check that it works, not to time it.
 Both comparisons reuse test_bench_learners' two sides: `_bare` (build env and model, `model.learn`) and `_suite`
 (Algorithm 1's loop over 2 iterations, its evaluation time taken out). Sides alternate, the fastest of the rounds
 counts, and JAX compiles from its persistent cache after the first round, as a benchmark's second run would.
@@ -18,7 +18,7 @@ from suite.spec import load_preset
 
 pytestmark = pytest.mark.skipif(not sbx_installed(), reason="the SBX learners need the `jax` extra")
 
-STEPS, TINY_STEPS, ROUNDS = 3000, 300, 3
+STEPS, TINY_STEPS, ROUNDS = 4000, 400, 3  # multiples of 2 x 200: pendulum presets train once per episode
 NET = {"net_arch": [64, 64]}
 OVERHEAD = {
     "sbx:SAC": (PENDULUM, {"learning_starts": 200, "batch_size": 128, "policy_kwargs": NET}),
