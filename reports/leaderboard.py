@@ -16,7 +16,7 @@ LOWER_BOUND_STATS = [(c, s) for c in ("conv", "conv_steps") for s in INTERVAL_ST
 
 def _config_row(g: pd.DataFrame, reps: int, seed: int) -> dict:
     """Statistics of one configuration's runs; censored runs count as K, in steps as one iteration past their total
-    (a run that converges at its last iteration, k = K-1, converges at its total: the two must not coincide).
+    S (S + S/K, so that no censored run ties with a converged one).
 
     Convergence is undefined (NaN statistics) unless every finished run has a target; a statistic that depends on
     censored runs is flagged `<name>_lower` (a lower bound)."""
