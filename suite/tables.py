@@ -114,7 +114,9 @@ def _selected(store: ResultsStore, benchmark: str | None, run_ids: Collection[st
 
 
 def _ordered(frame: pd.DataFrame) -> pd.DataFrame:
-    return frame[SPEC_COLUMNS + [c for c in frame.columns if c not in SPEC_COLUMNS]]
+    """Spec columns first, then the flattened spec fields (budget, params, kwargs, sorted), then the rest."""
+    flat = sorted(c for c in frame.columns if c.startswith(("budget_", "params.", "learner_kwargs.", "env_kwargs.")))
+    return frame[SPEC_COLUMNS + flat + [c for c in frame.columns if c not in SPEC_COLUMNS and c not in flat]]
 
 
 def iterations_frame(store: ResultsStore, benchmark: str | None = None,
