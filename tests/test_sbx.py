@@ -57,6 +57,20 @@ def test_sbx_learners_are_listed_and_found_by_name():
         learner_class("sbx:SACC")
 
 
+def test_activation_names_become_flax_functions_for_sbx():
+    import flax.linen
+    from torch import nn
+
+    from baselines.learners import learner_setup
+
+    box = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    tanh = {"policy_kwargs": {"activation_fn": "tanh"}}
+    assert learner_setup("sbx:SAC", tanh, box)[2]["policy_kwargs"]["activation_fn"] is flax.linen.tanh
+    assert learner_setup("SAC", tanh, box)[2]["policy_kwargs"]["activation_fn"] is nn.Tanh
+    with pytest.raises(TypeError, match="sbx:DQN"):  # SBX's SAC cannot act in a Discrete space; the message names who can
+        learner_setup("sbx:SAC", {}, gym.spaces.Discrete(3))
+
+
 @pytest.mark.parametrize(("learner", "env_id"), CASES)
 def test_sbx_runs_repeat_exactly(tmp_path, learner, env_id):
     spec = _spec(learner, env_id)
