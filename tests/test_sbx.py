@@ -101,7 +101,12 @@ def test_resumed_sbx_run_matches_uninterrupted_run(tmp_path, learner, env_id):
     assert _records(broken, spec) == _records(whole, spec) and broken.run(spec).curve() == whole.run(spec).curve()
 
 
-@pytest.mark.parametrize("algo", ALGORITHMS.names())
+def _registered() -> list[str]:
+    """Every registered algorithm but the deliberately faulty ones that test modules register."""
+    return [n for n in ALGORITHMS.names() if not ALGORITHMS.get(n).factory.__module__.rpartition(".")[2].startswith("test_")]
+
+
+@pytest.mark.parametrize("algo", _registered())
 def test_every_algorithm_trains_an_sbx_learner(tmp_path, algo):
     kwargs = {**KWARGS["sbx:SAC"], "safety_pretrain_steps": 40, "safety_epochs": 2}
     spec = _spec("sbx:SAC", LINEAR, algo=algo, kwargs=kwargs)
