@@ -2,9 +2,10 @@
 
 - `serial`: one run after another, in this process (the default; for debugging).
 - `process`: one fresh process per run, `--workers` at once (default: the number of cores), one BLAS/torch/XLA
-  thread each. Processes are forked from a forkserver that has the suite, the runs' algorithms and learner
-  libraries (torch and SB3, JAX and SBX) imported already, so a run starts in tens of milliseconds rather than the
-  seconds those imports take; a worker exits with the command (SIGKILL included).
+  thread each, and each pinned to a core of its own where there are as many cores as workers. Processes are
+  forked from a forkserver that has the suite, the runs' algorithms and learner libraries (torch and SB3, JAX and
+  SBX) imported already, so a run starts in tens of milliseconds rather than the seconds those imports take; a
+  worker exits with the command (SIGKILL included).
 - `ray`: each run a Ray task with its resources declared (1 CPU; 1 GPU where the learner asks for cuda).
   `ray_address` joins a running cluster, otherwise a local Ray is started and shut down. Tasks write
   into the same results store, so on a cluster the store must be on a filesystem every node mounts.
@@ -114,6 +115,12 @@ def longest_first(specs: Sequence[RunSpec]) -> list[RunSpec]:
     return sorted(specs, key=estimated_cost, reverse=True)
 
 
+def worker_cores(workers: int) -> deque[int]:
+    """One core per worker from those this process may use, or none (no pinning) where there are fewer than workers."""
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    return deque(cores[:workers]) if len(cores) >= workers > 1 else deque()
+
+
 def forkserver_preload(specs: Sequence[RunSpec]) -> list[str]:
     """The modules the forkserver imports once for every worker: the suite, the runs' algorithms and learners."""
     preload = PRELOAD + [m for m in worker_modules(specs) if m not in PRELOAD]
@@ -198,10 +205,12 @@ def _die_with_command(lifeline: Any) -> None:
 
 
 def _process_main(spec_dict: dict[str, Any], root: str, modules: list[str], paths: list[str], timeout: float | None,
-                  stop_path: str, conn: Any, lifeline: Any) -> None:
-    """The body of one worker process: run one spec, stream progress, send the outcome."""
+                  stop_path: str, conn: Any, lifeline: Any, core: int | None = None) -> None:
+    """The body of one worker process: on its own core where given, run one spec, stream progress, send the outcome."""
     import signal
 
+    if core is not None:  # before any library sizes its thread pool by the cores it may use (XLA does)
+        os.sched_setaffinity(0, {core})
     _die_with_command(lifeline)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the command decides; the stop flag reaches the run
     spec = RunSpec.from_dict(spec_dict)
@@ -236,12 +245,14 @@ class _Slot:
     conn: Any
     lifeline: Any
     t0: float
+    core: int | None = None
     outcome: str | None = None
     killed: str | None = None
 
 
 class ProcessExecutor:
-    """One fresh process per run, `workers` at once, each with one BLAS/torch thread."""
+    """One fresh process per run, `workers` at once, each with one BLAS/torch thread and, where there are as many cores
+    as workers, a core of its own (SBX's XLA otherwise keeps 1.6 cores busy per run, and two runs compete)."""
 
     def __init__(self, workers: int | None = None, run_timeout: float | None = None, imports: Sequence[str] = ()) -> None:
         self.slots = max(1, workers or os.cpu_count() or 1)
@@ -261,20 +272,22 @@ class ProcessExecutor:
         ctx = self._context(specs)
         modules, paths = worker_modules(specs, self.imports), [p for p in sys.path if p]
         queue: deque[RunSpec] = deque(longest_first(specs))
+        cores = worker_cores(self.slots)
         running: list[_Slot] = []
         try:
             while queue or running:
                 while queue and len(running) < self.slots and not stop.is_set():
                     spec = queue.popleft()
+                    core = cores.popleft() if cores else None
                     receive, send = ctx.Pipe(duplex=False)
                     life_r, life_w = ctx.Pipe(duplex=False)
                     process = ctx.Process(target=_process_main, name=f"icrl-run-{spec.run_id}", daemon=True,
                                           args=(spec.to_dict(), str(store.root), modules, paths, self.run_timeout,
-                                                str(stop.path), send, life_r))
+                                                str(stop.path), send, life_r, core))
                     process.start()
                     send.close()
                     life_r.close()
-                    running.append(_Slot(spec, process, receive, life_w, time.monotonic()))
+                    running.append(_Slot(spec, process, receive, life_w, time.monotonic(), core))
                     started(spec)
                 if not running:
                     return
@@ -288,6 +301,8 @@ class ProcessExecutor:
                     slot.process.join(timeout=5)
                     self._drain(slot, progress)
                     running.remove(slot)
+                    if slot.core is not None:
+                        cores.append(slot.core)
                     slot.conn.close()
                     slot.lifeline.close()
                     finished(slot.spec, slot.outcome or self._died(slot, store))

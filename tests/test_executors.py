@@ -307,3 +307,35 @@ def test_workers_get_one_thread_and_the_learners_preloaded() -> None:
     assert env["OMP_NUM_THREADS"] == env["OPENBLAS_NUM_THREADS"] == "1" and env.get("JAX_PLATFORMS", "cpu") == "cpu"
     assert "--xla_cpu_multi_thread_eigen=false" in env.get("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
     assert "XLA_FLAGS" not in worker_environment(tabular)
+
+
+@dataclass
+class _Affinity:
+    """A test-only algorithm: reports the cores its process may use (their count as eval_return, the lowest as violation)."""
+
+    def run(self, ctx: RunContext) -> Iterator[IterationRecord]:
+        cores = os.sched_getaffinity(0)
+        yield IterationRecord(k=0, env_steps=0, wall_s=0.0, lam=0.0, rho=0.0, eval_return=float(len(cores)),
+                              eval_violation=float(min(cores)), eval_discounted_violation=0.0, train_violation=0.0,
+                              train_violation_steps=0, solved=False)
+
+
+@register("test-affinity")
+def affinity() -> _Affinity:
+    """Test-only: the cores of the process the run computes in."""
+    return _Affinity()
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores")
+def test_each_process_worker_gets_a_core_of_its_own(tmp_path: Path) -> None:
+    from suite.executors import worker_cores
+
+    cores = sorted(os.sched_getaffinity(0))
+    assert list(worker_cores(2)) == cores[:2] and not worker_cores(len(cores) + 1) and not worker_cores(1)
+    specs = [RunSpec(benchmark="cores", algo="test-affinity", params={}, env_id="icrl/Grid-v0", seed=seed,
+                     budget=Budget(iterations=1)) for seed in range(4)]
+    store = ResultsStore(tmp_path)
+    assert run_benchmark(specs, store, quiet=True, executor="process", workers=2).done == 4
+    records = [r for run in store.runs("cores") for r in run.records()]
+    assert [r.eval_return for r in records] == [1.0] * 4  # one core each
+    assert {r.eval_violation for r in records} == set(map(float, cores[:2]))  # the two workers on different cores
