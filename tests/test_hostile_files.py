@@ -203,7 +203,8 @@ def test_a_damaged_run_is_reported_never_mixed_in_and_the_rest_still_reports(tmp
     damaged = snapshot(run.path)
     assert main(["run", str(tmp_path / "tiny.toml"), "--results", str(finished), "--quiet"]) == 1
     err = capsys.readouterr().err
-    assert f"UNREADABLE lagrangian lam0=0 lr=0.01 icrl/Grid-v0 seed=0 ({run.path}): {problem}; not run, nothing overwritten" in err
+    label = "lagrangian lam0=0 lr=0.01 icrl/Grid-v0 seed=0"
+    assert f"UNREADABLE {label} ({run.path}): {problem}; not run, nothing overwritten" in err
     assert "skipped (already done) 1" in err
     assert snapshot(run.path) == damaged  # the evidence is kept as it was
 
