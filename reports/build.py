@@ -73,7 +73,8 @@ METHOD = [
                                  "of its convergence iteration; a censored run counts as never, and a median that lands on "
                                  "one is shown as \"> the longest run's wall time\"."),
     ("wall s", "the configuration's run wall-clock time summed over its seeds."),
-    ("aggregate across envs", f"envs without a target (convergence undefined) are left out, and the benchmark says so; "
+    ("aggregate across envs", f"envs without a target (convergence undefined) and smoke runs are left out, and the "
+                              f"benchmark says so; "
                               f"normalised convergence = convergence iteration / K (censored = 1); normalised training "
                               f"violation = training violation / the largest of any run on that env. IQM over every run "
                               f"of a family pooled over envs, bootstrap stratified by env ({REPS:,} resamples). "
@@ -159,6 +160,8 @@ def _benchmark_notes(runs: pd.DataFrame) -> list[tuple[str, str]]:
     left = undefined_envs(runs)
     if left:
         lines.append(("aggregate", f"leaves out {', '.join(left)}: no target declared, so convergence is undefined there"))
+    if "smoke" in runs and runs.smoke.any():
+        lines.append(("aggregate", f"leaves out the {int(runs.smoke.sum())} smoke runs (budget-limited: no verdicts)"))
     return lines + failed_lines(runs)
 
 
@@ -191,7 +194,8 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, a
     verdicts = claims_frame(runs)
     board = leaderboard(runs)
     curves, rollouts = curves_frame(store, runs, name), rollouts_frame(store, runs, name)
-    targeted = runs[~runs.env_id.isin(undefined_envs(runs))]  # convergence is undefined without a target
+    # no aggregate from envs without a target (convergence undefined) or from budget-limited smoke runs
+    targeted = runs[~runs.env_id.isin(undefined_envs(runs)) & ~runs.smoke]
     families, improvements = aggregate.family_frame(targeted), aggregate.improvement_frame(targeted)
     figdir, taken, sections, figures = out / "figures", set(), [], []
     for bench, bboard in board.groupby("benchmark", sort=True):

@@ -94,11 +94,17 @@ def _in(frame: pd.DataFrame, keep: Focus | None) -> Focus | None:
     return keep if 0 < len(present & keep.configs) < len(present) else None
 
 
+def distinct_colors(n: int) -> list:
+    """n colours that differ: seaborn's default 10, then tab20, then husl (the default palette repeats after 10)."""
+    name = None if n <= 10 else "tab20" if n <= 20 else "husl"
+    return sns.color_palette(name, n_colors=n)
+
+
 def _lineplot(frame: pd.DataFrame, x: str, y: str, xlabel: str, ylabel: str, title: str, path: Path,
               order: list[str] | None = None, hline: float | None = None, keep: Focus | None = None) -> Path:
     """Mean ± 1 std per configuration; a second panel with only `keep`'s configurations; integer ticks on k."""
     hue_order = _order(frame, order)
-    palette = dict(zip(hue_order, sns.color_palette(n_colors=len(hue_order)), strict=True))
+    palette = dict(zip(hue_order, distinct_colors(len(hue_order)), strict=True))
     panels = [(frame, title)] + ([(frame[frame.config.isin(keep.configs)], f"{title}: {len(keep.configs & set(hue_order))} "
                                    f"of {len(hue_order)} configurations")] if keep else [])
     fig, axes = plt.subplots(1, len(panels), figsize=(7 + 5 * (len(panels) - 1), 4), dpi=DPI, squeeze=False)

@@ -98,3 +98,11 @@ def test_step_figures_name_a_paper_figure_only_when_given_one(tmp_path, drawn):
     assert figures.paper_step_figure("icrl/ConstrainedHalfCheetah-v0") == "Fig 5"
     assert figures.paper_step_figure("icrl/ConstrainedPendulum-v1") == "Fig 4"
     assert figures.paper_step_figure("icrl/LinearSystem-v0") is None
+
+
+def test_more_than_ten_configurations_get_distinct_colours() -> None:
+    from reports.figures import distinct_colors
+
+    for n in (3, 10, 15, 25):
+        colours = distinct_colors(n)
+        assert len(colours) == n and len(set(map(tuple, colours))) == n

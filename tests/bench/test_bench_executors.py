@@ -49,4 +49,4 @@ def test_process_speedup_over_serial(benchmark: pytest.FixtureRequest, tmp_path:
     benchmark.extra_info.update(serial_s=serial_s, process_s=process_s, speedup=ratio, runs=RUNS, workers=WORKERS,
                                 cores=os.cpu_count(), load_before=load)
     print(f"\n{RUNS} equal runs: serial {serial_s:.2f} s, process x{WORKERS} {process_s:.2f} s, speedup {ratio:.2f} "
-          f"(target >= 1.8 on 2 idle cores; load average before {load:.2f}, after {os.getloadavg()[0]:.2f})")
+          f"(target >= 1.9 on 2 idle cores, issue 13; load average before {load:.2f}, after {os.getloadavg()[0]:.2f})")
