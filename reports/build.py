@@ -201,7 +201,9 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, a
     for bench, bboard in board.groupby("benchmark", sort=True):
         envs = []
         bench_verdicts = verdicts[verdicts.benchmark == bench]
-        for env_id in _env_order(runs[runs.benchmark == bench], bench_verdicts):
+        order = _env_order(runs[runs.benchmark == bench], bench_verdicts)
+        bench_verdicts = bench_verdicts.sort_values("env_id", key=lambda e: e.map(order.index), kind="stable")
+        for env_id in order:
             sub = bboard[bboard.env_id == env_id]
             slug = _slug(f"{bench}-{env_id}", taken)
             figs = _env_figures(bench, env_id, iters, curves, rollouts, figdir, slug, list(sub.config), focus(sub))

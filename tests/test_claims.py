@@ -193,8 +193,8 @@ def test_the_report_opens_on_claims_puts_exact_envs_first_and_smoke_last(tmp_pat
                             "### mine — icrl/ConstrainedPendulum-v0 (smoke run: budget-limited, no verdicts)"]
     claims = text.split("### mine — claims")[1].split("### mine — icrl/Grid-v0")[0]
     rows = [line for line in claims.splitlines() if line.startswith("| C1")]
-    assert len(rows) == 2 and "| icrl/Grid-v0 |" in rows[1] and "| supported |" in rows[1]
-    assert "| icrl/ConstrainedPendulum-v0 |" in rows[0] and "| no verdict (smoke run) |" in rows[0]
+    assert len(rows) == 2 and "| icrl/Grid-v0 |" in rows[0] and "| supported |" in rows[0]  # claims in section order
+    assert "| icrl/ConstrainedPendulum-v0 |" in rows[1] and "| no verdict (smoke run) |" in rows[1]
     aggregate = text.split("### mine — aggregate across envs")[1]
     assert "leaves out the 9 smoke runs" in text
     assert "| lagrangian | 1 | 1 | 3 |" in aggregate  # the grid's 3 runs: the pendulum's smoke runs are left out
