@@ -69,11 +69,11 @@ def test_suite_overhead_over_bare_sbx(benchmark, tmp_path_factory, learner):
 
 
 def _preset_learner(name: str) -> tuple[str, str, dict]:
-    """(env id, learner, learner_kwargs) of the preset's first deep experiment."""
+    """(env id, SB3 learner, learner_kwargs) of the preset's first deep experiment."""
     from suite.registry import ALGORITHMS
 
     spec = next(s for s in load_preset(name).expand(resolve=ALGORITHMS.resolve) if s.learner != "policy-iteration")
-    return spec.env_id, spec.learner, dict(spec.learner_kwargs)
+    return spec.env_id, spec.learner.removeprefix("sbx:"), dict(spec.learner_kwargs)  # SB3 twin of an SBX preset
 
 
 @pytest.mark.parametrize("preset", DEEP_PRESETS)
