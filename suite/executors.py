@@ -8,7 +8,8 @@
   worker exits with the command (SIGKILL included).
 - `ray`: each run a Ray task with its resources declared (1 CPU; 1 GPU where the learner asks for cuda).
   `ray_address` joins a running cluster, otherwise a local Ray is started and shut down. Tasks write
-  into the same results store, so on a cluster the store must be on a filesystem every node mounts.
+  into the same results store, so on a cluster the store must be on a filesystem every node mounts. A run lost with
+  its node is rerun by Ray from its checkpoint (`RAY_RETRIES`), then recorded failed; a finished one is never lost.
 
 The parallel executors start the longest runs first (`longest_first`), so that no core idles at the end while one
 long run finishes alone. Every executor calls `started(spec)`, `progress(spec, info)` and `finished(spec, outcome)` from the
@@ -344,28 +345,66 @@ def ray_resources(spec: RunSpec) -> dict[str, float]:
     return {"num_cpus": 1, "num_gpus": 1 if device.startswith("cuda") else 0}
 
 
+RAY_RETRIES = 2  # Ray reruns a task lost with its worker or node (never one the run itself failed) this many times
+
+
+class _Events:
+    """A Ray actor on the command's node: tasks drop their `started` and progress events in, the command drains them.
+
+    Tasks call it without waiting for the answer: a task that waits on Ray gives its CPU back meanwhile, and Ray starts
+    another task in it (with `ray.util.queue`, whose `put` waits, Ray 2.61 ran 5 runs at once on a 2-CPU cluster here).
+    Pinned to the command's node, it is not lost with a worker node.
+    """
+
+    def __init__(self) -> None:
+        self.items: list[tuple[str, str, Any]] = []
+
+    def put(self, item: tuple[str, str, Any]) -> None:
+        self.items.append(item)
+
+    def drain(self) -> list[tuple[str, str, Any]]:
+        items, self.items = self.items, []
+        return items
+
+
 def _ray_task(spec_dict: dict[str, Any], root: str, modules: list[str], paths: list[str], timeout: float | None,
               stop_path: str, events: Any) -> str:
-    """The body of one Ray task (see `_process_main`); progress goes through a Ray queue."""
+    """The body of one Ray task (see `_process_main`): a rerun after a lost node resumes from the run's checkpoint."""
     _prepare_worker(modules, paths)
     stop = StopFlag(Path(stop_path))
     spec = RunSpec.from_dict(spec_dict)
     if stop.is_set():
         return "not-started"
-    events.put(("started", spec.run_id, None))
+    events.put.remote(("started", spec.run_id, None))
     last = [0.0]
 
     def send_progress(info: dict[str, Any]) -> None:
         now = time.monotonic()
         if now - last[0] >= 0.25:
             last[0] = now
-            events.put(("progress", spec.run_id, info))
+            events.put.remote(("progress", spec.run_id, info))
 
-    return execute(spec, ResultsStore(root), progress=send_progress, timeout=timeout, should_stop=stop.is_set)
+    store, deadline = ResultsStore(root), time.monotonic() + KILL_GRACE_S
+    outcome = execute(spec, store, progress=send_progress, timeout=timeout, should_stop=stop.is_set)
+    while outcome == "locked" and time.monotonic() < deadline:  # a rerun: the lost attempt's process may still be exiting
+        time.sleep(0.5)
+        outcome = execute(spec, store, progress=send_progress, timeout=timeout, should_stop=stop.is_set)
+    return outcome
+
+
+def _say(message: str) -> None:
+    """A line on stderr that leaves the progress bars intact."""
+    from tqdm import tqdm
+
+    tqdm.write(message, file=sys.stderr)
 
 
 class RayExecutor:
-    """Each run a Ray task; joins `address` or starts (and shuts down) a local Ray with `workers` CPUs."""
+    """Each run a Ray task; joins `address` or starts (and shuts down) a local Ray with `workers` CPUs.
+
+    A run whose worker or node dies is rerun by Ray (`RAY_RETRIES` times, from its checkpoint); one that still has no
+    result is recorded failed with the reason, the others go on, and the same command later resumes it.
+    """
 
     def __init__(self, address: str | None = None, workers: int | None = None, run_timeout: float | None = None,
                  imports: Sequence[str] = ()) -> None:
@@ -376,7 +415,6 @@ class RayExecutor:
     def run(self, specs: Sequence[RunSpec], store: ResultsStore, started: Started, progress: Progress,
             finished: Finished, stop: StopFlag) -> None:
         import ray
-        from ray.util.queue import Empty, Queue
 
         env_vars = worker_environment(specs)
         env_vars.pop("JAX_COMPILATION_CACHE_DIR", None)  # each node keeps its own cache (under its own home)
@@ -389,34 +427,52 @@ class RayExecutor:
                 ray.init(num_cpus=self.slots, include_dashboard=False, runtime_env=runtime_env, log_to_driver=False)
         try:
             self.slots = int(ray.cluster_resources().get("CPU", self.slots))
-            events = Queue()
-            task = ray.remote(max_retries=0)(_ray_task)
-            modules, paths = worker_modules(specs, self.imports), [p for p in sys.path if p]
-            refs = {task.options(**ray_resources(spec)).remote(spec.to_dict(), str(store.root), modules, paths,
-                                                               self.run_timeout, str(stop.path), events): spec
-                    for spec in longest_first(specs)}
-            by_id = {spec.run_id: spec for spec in specs}
-            t0: dict[str, float] = {}
-            try:
-                while refs:
-                    ready, _ = ray.wait(list(refs), num_returns=len(refs), timeout=0.25, fetch_local=False)
-                    with contextlib.suppress(Empty):
-                        for kind, run_id, payload in events.get_nowait_batch(events.qsize()):
-                            if kind == "started":
-                                t0[run_id] = time.monotonic()
-                                started(by_id[run_id])
-                            elif run_id in t0:
-                                progress(by_id[run_id], payload)
-                    for ref in ready:
-                        spec = refs.pop(ref)
-                        finished(spec, self._outcome(ray, ref, spec, store, t0))
-                    self._enforce_timeouts(ray, refs, t0)
-            finally:
-                for ref in refs:  # an abort: cancel what is left; the runs stay resumable
-                    ray.cancel(ref, force=True)
+            self._run(ray, specs, store, started, progress, finished, stop)
         finally:
             if own:
                 ray.shutdown()
+
+    def _run(self, ray: Any, specs: Sequence[RunSpec], store: ResultsStore, started: Started, progress: Progress,
+             finished: Finished, stop: StopFlag) -> None:
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
+        events = ray.remote(_Events).options(num_cpus=0, scheduling_strategy=here).remote()  # dies only with the command
+        task = ray.remote(max_retries=RAY_RETRIES, retry_exceptions=False)(_ray_task)
+        modules, paths = worker_modules(specs, self.imports), [p for p in sys.path if p]
+        refs = {task.options(**ray_resources(spec)).remote(spec.to_dict(), str(store.root), modules, paths,
+                                                           self.run_timeout, str(stop.path), events): spec
+                for spec in longest_first(specs)}
+        by_id = {spec.run_id: spec for spec in specs}
+        t0: dict[str, float] = {}
+        try:
+            while refs:
+                ready, _ = ray.wait(list(refs), num_returns=len(refs), timeout=0.25, fetch_local=False)
+                for kind, run_id, payload in self._drain(ray, events):
+                    if kind == "started":
+                        if run_id in t0:
+                            _say(f"ray: run {run_id} lost its worker or node; Ray reran it, resuming from its checkpoint")
+                        else:
+                            started(by_id[run_id])
+                        t0[run_id] = time.monotonic()
+                    elif run_id in t0:
+                        progress(by_id[run_id], payload)
+                for ref in ready:
+                    spec = refs.pop(ref)
+                    finished(spec, self._outcome(ray, ref, spec, store, t0))
+                self._enforce_timeouts(ray, refs, t0)
+        finally:
+            for ref in refs:  # an abort: cancel what is left; the runs stay resumable
+                ray.cancel(ref, force=True)
+
+    @staticmethod
+    def _drain(ray: Any, events: Any) -> list[tuple[str, str, Any]]:
+        """The events the tasks sent since the last call; none when the actor does not answer (progress, not runs, is lost)."""
+        try:
+            return ray.get(events.drain.remote(), timeout=30)
+        except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as exc:
+            _say(f"ray: no progress events this time ({type(exc).__name__}); the runs go on")
+            return []
 
     def _enforce_timeouts(self, ray: Any, refs: dict[Any, RunSpec], t0: dict[str, float]) -> None:
         limit = self.run_timeout
@@ -428,15 +484,22 @@ class RayExecutor:
                 ray.cancel(ref, force=True)
 
     def _outcome(self, ray: Any, ref: Any, spec: RunSpec, store: ResultsStore, t0: dict[str, float]) -> str:
+        """The task's outcome; for one Ray lost, what the store holds: done if the run finished, else recorded failed."""
         try:
             return ray.get(ref)
-        except Exception as exc:  # the task's worker died or was cancelled at its timeout
+        except Exception as exc:  # cancelled at its timeout, or its worker or node died RAY_RETRIES + 1 times
             import traceback
 
+            if store.run(spec).status()["status"] == "done":  # it finished; only its answer was lost with the node
+                return "done"
             if t0.get(spec.run_id) == float("inf"):
                 error = f"RunTimeout: the run exceeded its timeout of {self.run_timeout:g} s and was cancelled"
+            elif isinstance(exc, ray.exceptions.RayTaskError):  # the task failed outside the run (an import, say)
+                error = f"{type(exc.cause).__name__}: {exc.cause}"
             else:
-                error = f"WorkerDied: {type(exc).__name__}: {exc}"
+                error = (f"WorkerDied: the run's Ray worker or node died ({type(exc).__name__}), {RAY_RETRIES + 1} "
+                         f"attempts in all; run the command again to resume it from its checkpoint")
+            _say(f"ray: run {spec.run_id} failed: {error}")
             return "failed" if record_failure(spec, store, error, traceback.format_exc()) else "locked"
 
 
