@@ -13,6 +13,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import pytest
@@ -132,6 +133,24 @@ def test_ray_gives_the_serial_records(tmp_path: Path, reference: tuple[Path, dic
     summary = run_benchmark(_specs(preset), store, quiet=True, executor="ray", workers=2)
     assert summary.ok and summary.done == 6
     assert _records(store, "small") == expected
+
+
+def test_ray_run_lost_with_its_node_is_what_the_store_holds(tmp_path: Path) -> None:
+    """A task whose node died: done if the run had finished (only its answer was lost), else recorded failed."""
+    ray = pytest.importorskip("ray")
+    from suite.executors import RayExecutor
+
+    def lost(ref: Any) -> str:
+        raise ray.exceptions.NodeDiedError("the node it was running on is dead")
+
+    fake_ray, store = SimpleNamespace(get=lost, exceptions=ray.exceptions), ResultsStore(tmp_path)
+    finished, unfinished = _spec("none", 0), _spec("none", 1, iterations=4)
+    assert execute(finished, store) == "done"
+    assert RayExecutor()._outcome(fake_ray, None, finished, store, {}) == "done"
+    assert RayExecutor()._outcome(fake_ray, None, unfinished, store, {}) == "failed"
+    status = store.run(unfinished).status()
+    assert status["error"].startswith("WorkerDied: the run's Ray worker or node died (NodeDiedError)"), status
+    assert "run the command again to resume it" in status["error"] and "NodeDiedError" in status["traceback"]
 
 
 @pytest.mark.parametrize("executor", ["serial", "process"])
