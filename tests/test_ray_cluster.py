@@ -5,6 +5,7 @@ and the same command afterwards finds the benchmark complete, with the records o
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -97,6 +98,7 @@ def cluster() -> Iterator[tuple[str, Any]]:
                 pass
         _, alive = psutil.wait_procs(procs, timeout=30)
         assert not alive, f"cluster processes outlived their kill: {alive}"
+        shutil.rmtree(temp_dir, ignore_errors=True)
 
 
 def _records(store: ResultsStore) -> dict[str, list[dict[str, Any]]]:
