@@ -46,9 +46,23 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _ray_cli(*args: str) -> None:
-    """One `ray` command; its output in the failure message."""
-    done = subprocess.run([str(RAY), *args], capture_output=True, text=True, timeout=120,
+@pytest.fixture
+def netns() -> Iterator[list[str]]:
+    """A network namespace of the test's own with loopback only, as a command prefix: Ray replaces a node address of
+    127.0.0.1 by the machine's own and listens on every interface, so the cluster runs where loopback is all there is."""
+    name = f"icrl-ray-{os.getpid()}"
+    if shutil.which("ip") is None or subprocess.run(["ip", "netns", "add", name], capture_output=True).returncode:
+        pytest.skip("needs `ip netns add` (root, iproute2): the cluster must not listen beyond loopback")
+    try:
+        subprocess.run(["ip", "netns", "exec", name, "ip", "link", "set", "lo", "up"], check=True, timeout=30)
+        yield ["ip", "netns", "exec", name]
+    finally:
+        subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=30)
+
+
+def _ray_cli(prefix: list[str], *args: str) -> None:
+    """One `ray` command inside the test's namespace; its output in the failure message."""
+    done = subprocess.run([*prefix, str(RAY), *args], capture_output=True, text=True, timeout=120,
                           env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
     assert done.returncode == 0, f"ray {' '.join(args)}:\n{done.stdout}\n{done.stderr}"
 
@@ -72,8 +86,9 @@ def _raylets(temp_dir: str) -> list[Any]:
 
 
 @pytest.fixture
-def cluster() -> Iterator[tuple[str, Any]]:
-    """A head and a worker node, one CPU each, on loopback; yields the address and the worker node's raylet.
+def cluster(netns: list[str]) -> Iterator[tuple[list[str], str, Any]]:
+    """A head and a worker node, one CPU each, on loopback in the test's namespace; yields the namespace's command
+    prefix, the address and the worker node's raylet.
 
     Torn down by killing this cluster's processes by their pids: `ray stop --force` would also kill every other Ray
     on the machine (another test's local Ray, say)."""
@@ -82,13 +97,13 @@ def cluster() -> Iterator[tuple[str, Any]]:
     temp_dir = tempfile.mkdtemp(prefix="icrl-ray-", dir="/tmp")  # short: Ray's socket paths must fit 107 characters
     address = f"127.0.0.1:{_free_port()}"
     try:
-        _ray_cli("start", "--head", "--node-ip-address=127.0.0.1", f"--port={address.split(':')[1]}", "--num-cpus=1",
+        _ray_cli(netns, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={address.split(':')[1]}", "--num-cpus=1",
                  "--include-dashboard=false", f"--temp-dir={temp_dir}", "--disable-usage-stats")
-        _ray_cli("start", f"--address={address}", "--node-ip-address=127.0.0.1", "--num-cpus=1",
+        _ray_cli(netns, "start", f"--address={address}", "--node-ip-address=127.0.0.1", "--num-cpus=1",
                  f"--temp-dir={temp_dir}", "--disable-usage-stats")
         workers = [p for p in _raylets(temp_dir) if "--head" not in p.cmdline()]
         assert len(_raylets(temp_dir)) == 2 and len(workers) == 1, "expected a head and a worker raylet"
-        yield address, workers[0]
+        yield netns, address, workers[0]
     finally:
         procs = _cluster_processes(temp_dir)
         for proc in procs:
@@ -118,12 +133,12 @@ def _early_run_on_worker(store: ResultsStore, raylet: Any) -> str | None:
                  and run.status().get("pid") in workers and 0 < len(run.records()) < ITERATIONS // 3), None)
 
 
-def test_a_worker_node_dies_mid_benchmark(tmp_path: Path, cluster: tuple[str, Any]) -> None:
-    address, raylet = cluster
+def test_a_worker_node_dies_mid_benchmark(tmp_path: Path, cluster: tuple[list[str], str, Any]) -> None:
+    netns, address, raylet = cluster
     preset = tmp_path / "cluster.toml"
     preset.write_text(PRESET)
     results = tmp_path / "results"  # one filesystem: both nodes see it
-    command = [*CLI, "run", str(preset), "--executor", "ray", "--ray-address", address, "--results", str(results)]
+    command = [*netns, *CLI, "run", str(preset), "--executor", "ray", "--ray-address", address, "--results", str(results)]
     bench = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         store, deadline, victim = ResultsStore(results), time.monotonic() + 180, None
