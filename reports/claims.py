@@ -63,7 +63,10 @@ def _key(value: object) -> str:
 
 def _params(row: pd.Series) -> dict:
     """The algorithm parameters with lam0's default (0) made explicit, so runs from before lam0 existed compare."""
-    return {"lam0": 0.0, **dict(row.params)} if row.algo in (AL, LAGRANGIAN) else dict(row.params)
+    params = {"lam0": 0.0, **dict(row.params)} if row.algo in (AL, LAGRANGIAN) else dict(row.params)
+    if row.algo == AL and "rho0" not in params:  # a hand-written spec without it: the rho its first record ran with
+        params["rho0"] = float(row.rho0)
+    return params
 
 
 def _context(row: pd.Series) -> str:

@@ -207,3 +207,14 @@ def test_the_improvement_table_pools_only_lagrangians_started_at_zero():
     rows += [_run("lagrangian", {"lr": 0.01, "lam0": 0.0}, s, 9.0, 9.0) for s in range(3)]
     control = [_run("lagrangian", {"lr": 0.01, "lam0": -0.5}, s, 1.0, 0.5) for s in range(3)]  # faster than AL-RL
     assert improvement_frame(pd.DataFrame(rows + control), reps=50).p_conv.tolist() == [1.0]
+
+
+def test_an_al_rl_spec_without_rho0_takes_the_rho_its_first_record_ran_with():
+    rows = _grid(lambda r, s: 10 - 4 * r + 0.1 * s)
+    for row in rows:
+        row["rho0"] = float(row["params"].get("rho0", 0.0))
+        if row["algo"] == "al-rl":
+            row["params"] = {k: v for k, v in row["params"].items() if k != "rho0"}
+            row["config"] += f" rho0={row['rho0']:g}"  # the runs frame labels rho0 from the first record
+    c1 = _verdicts(rows)["C1"]
+    assert c1 == ["supported"]
