@@ -47,6 +47,17 @@ def _print(title: str, columns: tuple[str, str, str]) -> None:
             print(f"{name:48} {row['a']:12.1f} {row['b']:12.1f} {row['ratio']:9.3f}")
 
 
+def _record(benchmark, table: str, key: str, steps: int, a: list[float], b: list[float], keys: tuple[str, str, str],
+            columns: tuple[str, str, str], **extra) -> None:
+    """Rates of the fastest round of each side, their ratio b/a: into RESULTS, the benchmark's extra_info and print."""
+    assert min(a) > 0 and min(b) > 0
+    row = {"table": table, "a": steps / min(a), "b": steps / min(b)}
+    row["ratio"] = row["b"] / row["a"]
+    RESULTS[key] = row
+    benchmark.extra_info.update({keys[0]: row["a"], keys[1]: row["b"], keys[2]: row["ratio"], "steps": steps, **extra})
+    _print(table, columns)
+
+
 @pytest.mark.parametrize("learner", list(OVERHEAD))
 def test_suite_overhead_over_bare_sbx(benchmark, tmp_path_factory, learner):
     env_id, kwargs = OVERHEAD[learner]
@@ -60,12 +71,8 @@ def test_suite_overhead_over_bare_sbx(benchmark, tmp_path_factory, learner):
         suite.append(wall - evaluation)
 
     benchmark.pedantic(both, rounds=1 if benchmark.disabled else ROUNDS, iterations=1)
-    row = {"table": "suite vs bare SBX (steps/s)", "a": steps / min(bare), "b": steps / min(suite)}
-    row["ratio"] = row["b"] / row["a"]
-    RESULTS[f"{learner} {env_id}"] = row
-    benchmark.extra_info.update(bare=row["a"], suite=row["b"], suite_over_bare=row["ratio"], steps=steps)
-    _print("suite vs bare SBX (steps/s)", ("bare", "suite", "suite/bare"))
-    assert min(bare) > 0 and min(suite) > 0
+    _record(benchmark, "suite vs bare SBX (steps/s)", f"{learner} {env_id}", steps, bare, suite,
+            ("bare", "suite", "suite_over_bare"), ("bare", "suite", "suite/bare"))
 
 
 def _preset_learner(name: str) -> tuple[str, str, dict]:
@@ -91,9 +98,5 @@ def test_sbx_against_sb3_on_the_preset_learner(benchmark, tmp_path_factory, pres
             times.append(wall - evaluation)
 
     benchmark.pedantic(both, rounds=1 if benchmark.disabled else ROUNDS, iterations=1)
-    row = {"table": "SBX vs SB3 through the suite (steps/s)", "a": steps / min(sb3), "b": steps / min(sbx)}
-    row["ratio"] = row["b"] / row["a"]
-    RESULTS[f"{preset}: {learner} {env_id}"] = row
-    benchmark.extra_info.update(sb3=row["a"], sbx=row["b"], sbx_over_sb3=row["ratio"], steps=steps, learner=learner)
-    _print("SBX vs SB3 through the suite (steps/s)", ("SB3", "SBX", "SBX/SB3"))
-    assert min(sb3) > 0 and min(sbx) > 0
+    _record(benchmark, "SBX vs SB3 through the suite (steps/s)", f"{preset}: {learner} {env_id}", steps, sb3, sbx,
+            ("sb3", "sbx", "sbx_over_sb3"), ("SB3", "SBX", "SBX/SB3"), learner=learner)
