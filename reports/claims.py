@@ -17,7 +17,6 @@ Conventions (the report's METHOD repeats them):
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -26,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from reports.stats import POI_REPS, REPS, SEED, probability_of_improvement
+from suite.spec import json_key
 
 CLAIMS = {
     "C1": "a larger ρ0 converges in fewer outer iterations",
@@ -57,10 +57,6 @@ class Group:
         return len(self.runs)
 
 
-def _key(value: object) -> str:
-    return json.dumps(value, sort_keys=True, default=str)
-
-
 def _params(row: pd.Series) -> dict:
     """The algorithm parameters with lam0's default (0) made explicit, so runs from before lam0 existed compare."""
     params = {"lam0": 0.0, **dict(row.params)} if row.algo in (AL, LAGRANGIAN) else dict(row.params)
@@ -70,7 +66,7 @@ def _params(row: pd.Series) -> dict:
 
 
 def _context(row: pd.Series) -> str:
-    return _key({c: row[c] for c in _CONTEXT if c in row.index})
+    return json_key({c: row[c] for c in _CONTEXT if c in row.index})
 
 
 def _conv(runs: pd.DataFrame) -> np.ndarray:
@@ -203,7 +199,7 @@ def _families(als: list[tuple[dict, Group]], lags: list[tuple[dict, Group]]) -> 
     grids: dict[str, tuple[dict, dict[float, Group]]] = {}
     for p, grp in als:
         rest = {k: v for k, v in p.items() if k != "rho0"}
-        grids.setdefault(_key(rest), (rest, {}))[1][float(p["rho0"])] = grp
+        grids.setdefault(json_key(rest), (rest, {}))[1][float(p["rho0"])] = grp
     out = []
     for rest, grid in grids.values():
         base = {k: v for k, v in rest.items() if k not in _RHO}

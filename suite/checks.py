@@ -7,14 +7,13 @@ a factory that raises) leaves out only the runs that need it, with the module an
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from suite.errors import AlgorithmError, SpecError, did_you_mean
 from suite.registry import ALGORITHMS
-from suite.spec import Preset, RunSpec
+from suite.spec import Preset, RunSpec, json_key
 
 
 @dataclass
@@ -32,10 +31,6 @@ def _check_filters(preset: Preset, algos: Sequence[str] | None, envs: Sequence[s
             if name not in present:
                 raise SpecError(f"{flag} `{name}` is not in preset `{preset.name}`.{did_you_mean(name, present)} "
                                 f"Its {kind}: {', '.join(present)}.")
-
-
-def _json_key(value: Any) -> str:
-    return json.dumps(value, sort_keys=True, default=str)
 
 
 def plan(preset: Preset, algos: Sequence[str] | None = None, envs: Sequence[str] | None = None,
@@ -73,7 +68,7 @@ def _build_algorithms(preset: Preset, specs: list[RunSpec]) -> tuple[dict[str, A
     problems: list[str] = []
     broken: dict[str, str] = {}
     for spec in specs:
-        key = _json_key([spec.algo, spec.params])
+        key = json_key([spec.algo, spec.params])
         if key in built or spec.algo in broken:
             continue
         built[key] = None
@@ -93,10 +88,10 @@ def _check_solvers(preset: Preset, specs: list[RunSpec], built: dict[str, Any]) 
 
     problems, seen = [], set()
     for spec in specs:
-        algorithm = built.get(_json_key([spec.algo, spec.params]))
+        algorithm = built.get(json_key([spec.algo, spec.params]))
         if not isinstance(algorithm, MultiplierMethod):
             continue
-        key = _json_key([spec.env_id, spec.env_kwargs, spec.learner, spec.learner_kwargs, algorithm.safety_layer])
+        key = json_key([spec.env_id, spec.env_kwargs, spec.learner, spec.learner_kwargs, algorithm.safety_layer])
         if key in seen:
             continue
         seen.add(key)

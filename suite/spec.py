@@ -85,8 +85,7 @@ class RunSpec:
 
     @property
     def run_id(self) -> str:
-        canonical = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+        return digest(self.to_dict(), 16)
 
     @property
     def label(self) -> str:
@@ -181,6 +180,16 @@ class Preset:
                             learner_kwargs={**exp.get("learner_kwargs", {}), **algo.get("learner_kwargs", {})},
                         ))
         return specs
+
+
+def json_key(value: Any) -> str:
+    """Canonical JSON text of `value` (sorted keys, other objects as str): equal values give equal keys."""
+    return json.dumps(value, sort_keys=True, default=str)
+
+
+def digest(value: Any, length: int) -> str:
+    """The first `length` hex digits of the SHA-256 of `value`'s compact canonical JSON (run and configuration ids)."""
+    return hashlib.sha256(json.dumps(value, sort_keys=True, separators=(",", ":"), default=str).encode()).hexdigest()[:length]
 
 
 def format_param(name: str, value: Any) -> str:

@@ -10,8 +10,6 @@ algorithm's parameter (NaN for algorithms without one).
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 from collections.abc import Collection, Iterable
 from typing import Any
@@ -20,7 +18,7 @@ import pandas as pd
 
 from suite.metrics import run_metrics
 from suite.records import IterationRecord
-from suite.spec import RunSpec, format_param
+from suite.spec import RunSpec, digest, format_param, json_key
 from suite.store import ResultsStore
 
 SPEC_COLUMNS = ["run_id", "benchmark", "algo", "config_id", "config", "env_id", "seed", "learner", "rho0", "c_rho"]
@@ -34,18 +32,14 @@ def config_id(spec: RunSpec) -> str:
     """A hash of the spec without its seed: runs with equal ids differ only in the seed."""
     d = spec.to_dict()
     d.pop("seed")
-    return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":"), default=str).encode()).hexdigest()[:12]
-
-
-def _key(value: Any) -> str:
-    return json.dumps(value, sort_keys=True, default=str)
+    return digest(d, 12)
 
 
 def _varying_keys(dicts: Iterable[dict]) -> set[str]:
     """Keys whose value differs between the dicts (a key absent from some counts as differing)."""
     dicts = list(dicts)
     keys = set().union(*dicts) if dicts else set()
-    return {k for k in keys if len({_key(d.get(k, "\0absent")) for d in dicts}) > 1}
+    return {k for k in keys if len({json_key(d.get(k, "\0absent")) for d in dicts}) > 1}
 
 
 def _dict_parts(spec: RunSpec, field: str, prefix: str, shown: set[str], in_algo: set[str]) -> list[str]:
