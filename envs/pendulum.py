@@ -242,7 +242,7 @@ def reference_keeps_out(theta: float, omega: float, g: float = 10.0, steps: int 
     obs = sim._get_obs()
     for _ in range(steps):
         obs = _PENDULUM_STEP(sim, np.array([reference_action(obs)], dtype=np.float32))[0]
-        if _PI - (_PI - sim.state.item(0)) % _TWO_PI >= _LOW:
+        if obstacle(sim.state.item(0)):
             return False
     return True
 
