@@ -81,10 +81,10 @@ def _return(runs: pd.DataFrame) -> np.ndarray:
     return runs.final_return.to_numpy(dtype=float)
 
 
-def _meets(runs: pd.DataFrame, tolerance: float) -> bool:
+def _meets(runs: pd.DataFrame) -> bool:
     """Every final policy meets the constraint: the frame's `meets_constraint` (judged against each run's persisted
-    target) where it has one, else the final violation within `tolerance`."""
-    ok = runs.meets_constraint.astype(bool) if "meets_constraint" in runs else runs.final_violation <= tolerance
+    target; `suite.tables.runs_frame` has it), else zero final violation."""
+    ok = runs.meets_constraint.astype(bool) if "meets_constraint" in runs else runs.final_violation <= 0.0
     return bool(len(runs)) and bool(ok.all())
 
 
@@ -226,7 +226,7 @@ MISSING = {"C1": "no AL-RL grid of 2 or more Ï0 (the Lagrangian with the same Î
 MISSING["C2"] = MISSING["C3"] = MISSING["C1"]
 
 
-def _env_claims(done: pd.DataFrame, tolerance: float, reps: int, poi_reps: int, seed: int) -> Iterator[dict]:
+def _env_claims(done: pd.DataFrame, reps: int, poi_reps: int, seed: int) -> Iterator[dict]:
     """Every claim on one env (within each context: learner, budget, kwargs); `not applicable` where configurations lack."""
     found = set()
     for _, ctx in done.groupby(done.apply(_context, axis=1), sort=True):
@@ -248,7 +248,7 @@ def _env_claims(done: pd.DataFrame, tolerance: float, reps: int, poi_reps: int, 
                 yield from _pairwise("C4", grp, control, BEATS, poi_reps, seed, f"{grp.label} vs {control.label}")
         if als and shapes:
             found.add("C5")
-            c, best = _best_shaping(shapes, tolerance)
+            c, best = _best_shaping(shapes)
             for _, grp in als:
                 yield from _pairwise("C5", grp, best, BEATS, poi_reps, seed, f"{grp.label} vs best c = {c:g}: {best.label}")
     for claim in CLAIMS:
@@ -265,10 +265,10 @@ def _too_large(family: dict[float, Group], reps: int, seed: int) -> Iterator[dic
                          comparison)
 
 
-def _best_shaping(shapes: list[tuple[dict, Group]], tolerance: float) -> tuple[float, Group]:
+def _best_shaping(shapes: list[tuple[dict, Group]]) -> tuple[float, Group]:
     """Reward shaping's best (c, configuration): the best mean final return among the c whose final policies meet the
     constraint in every seed; if none does, the least mean final violation."""
-    feasible = [(p, g) for p, g in shapes if _meets(g.runs, tolerance)]
+    feasible = [(p, g) for p, g in shapes if _meets(g.runs)]
     if feasible:
         p, g = max(feasible, key=lambda pg: (float(np.mean(_return(pg[1].runs))), pg[1].label))
     else:
@@ -276,17 +276,15 @@ def _best_shaping(shapes: list[tuple[dict, Group]], tolerance: float) -> tuple[f
     return float(p.get("c", math.nan)), g
 
 
-def claims_frame(runs: pd.DataFrame, tolerances: Mapping[str, float] | None = None, reps: int = REPS,
-                 poi_reps: int = POI_REPS, seed: int = SEED) -> pd.DataFrame:
+def claims_frame(runs: pd.DataFrame, reps: int = REPS, poi_reps: int = POI_REPS, seed: int = SEED) -> pd.DataFrame:
     """One row per (benchmark, env, claim, comparison): verdict, numbers, point and interval of its statistic.
 
     :param runs: `suite.tables.runs_frame` (finished runs are used); an optional bool `smoke` column marks smoke runs
-    :param tolerances: env id -> the final violation that still meets the constraint (C5's best c; default 0)
     """
-    tolerances, rows = tolerances or {}, []
+    rows = []
     done = runs[runs.status == "done"]
     for (bench, env_id), g in done.groupby(["benchmark", "env_id"], sort=True):
-        for row in _env_claims(g, tolerances.get(env_id, 0.0), reps, poi_reps, seed):
+        for row in _env_claims(g, reps, poi_reps, seed):
             rows.append({"benchmark": bench, "env_id": env_id, **row})
     columns = ["benchmark", "env_id", "claim", "comparison", "verdict", "numbers", "point", "lo", "hi"]
     frame = pd.DataFrame(rows, columns=columns)
