@@ -28,13 +28,15 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from baselines.learners import learner_setup
+from baselines.learners import SuiteOptions, learner_setup
 from baselines.multipliers import surrogate
 from baselines.projection import LinearConstraintModel, ProjectionWrapper, collect_random, save_model
 from baselines.sb3_buffer import SurrogateReplayBuffer, cost_of
 from baselines.solver import Evaluation
 from envs.targets import eval_seed
 from suite.context import RunContext
+from suite.errors import did_you_mean
+from suite.spec import RunSpec
 from suite.store import ROLLOUT_FILE, atomic_write
 
 
@@ -87,6 +89,12 @@ class SB3Solver:
         spec = ctx.spec
         self.ctx, self.seed = ctx, spec.seed
         self.cls, self.opts, kwargs = learner_setup(spec.learner, dict(spec.learner_kwargs), env.action_space)
+        if spec.budget.steps_per_iter < 1:
+            raise ValueError(f"budget.steps_per_iter = 0: learner `{spec.learner}` would train nothing in any outer "
+                             f"iteration; set budget.steps_per_iter (env steps per iteration; only the exact "
+                             f"`policy-iteration` learner goes without)")
+        if safety_layer:
+            _check_safety_options(self.opts, spec, env)
         torch.set_num_threads(self.opts.torch_threads)
         self.off_policy = issubclass(self.cls, OffPolicyAlgorithm)
         self.acc = AccountingWrapper(env, shape_reward=not self.off_policy)
@@ -107,6 +115,8 @@ class SB3Solver:
                 raise ValueError("the suite's off-policy learners use SurrogateReplayBuffer; drop `replay_buffer_class`")
             kwargs["replay_buffer_class"] = SurrogateReplayBuffer
         self.model: BaseAlgorithm = self.cls(self.opts.policy, self.venv, seed=spec.seed, device="cpu", verbose=0, **kwargs)
+        if not self.off_policy:
+            _check_rollout(self.model, spec)
         self.eval_episodes, self.eval_every = spec.budget.eval_episodes, spec.budget.eval_every
         self.k, self.target_steps, self.pretrained = 0, 0, not safety_layer
         self.lam, self.rho = 0.0, 0.0
@@ -297,6 +307,36 @@ def _exact_model(base: gym.Env, env_id: str) -> Any:
         return np.asarray(c, dtype=np.float64).reshape(-1), np.asarray(w, dtype=np.float64).reshape(np.size(c), -1)
 
     return fn
+
+
+def _check_safety_options(opts: SuiteOptions, spec: RunSpec, env: gym.Env) -> None:
+    """Before training: the exact model exists on the env, the learned model's `safety_signal` is in its step() info."""
+    if opts.safety_model == "exact":
+        _exact_model(env.unwrapped, spec.env_id)
+        return
+    probe = gym.make(spec.env_id, **spec.env_kwargs)
+    try:
+        probe.reset(seed=spec.seed)
+        info = probe.step(probe.action_space.sample())[-1]
+    finally:
+        probe.close()
+    key = opts.safety_signal.removeprefix("-")
+    if key not in info:
+        numeric = sorted(k for k, v in info.items() if np.asarray(v).dtype.kind in "fiub")
+        raise ValueError(f"learner_kwargs `safety_signal` = {opts.safety_signal!r}: {spec.env_id}'s step() info has no "
+                         f"`{key}`.{did_you_mean(key, numeric)} Its numeric entries: {', '.join(numeric)} "
+                         f"(a leading '-' negates one, e.g. a margin that is > 0 when safe)")
+
+
+def _check_rollout(model: BaseAlgorithm, spec: RunSpec) -> None:
+    """An on-policy learner collects whole rollouts: `steps_per_iter` must be a multiple of one, or budgets lie."""
+    rollout, steps = int(model.n_steps) * model.n_envs, spec.budget.steps_per_iter
+    if steps % rollout:
+        fit = next(d for d in range(min(rollout, steps), 0, -1) if steps % d == 0)
+        raise ValueError(f"budget.steps_per_iter = {steps} is not a multiple of {type(model).__name__}'s rollout of "
+                         f"{rollout} steps (n_steps = {model.n_steps}, {model.n_envs} env): it collects whole rollouts, so "
+                         f"its iterations would not take {steps} steps each; set learner_kwargs.n_steps to a divisor of "
+                         f"{steps} (e.g. {fit}) or budget.steps_per_iter to a multiple of {rollout}")
 
 
 def make_solver(ctx: RunContext, env: gym.Env, safety_layer: bool) -> SB3Solver:

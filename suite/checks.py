@@ -18,10 +18,12 @@ from suite.spec import Preset, RunSpec, json_key
 
 @dataclass
 class Plan:
-    """The runs to start, and one message per algorithm left out because its out-of-tree code failed."""
+    """The runs to start, one message per algorithm left out because its out-of-tree code failed, and one per run the
+    preset names more than once (it runs, and counts, once)."""
 
     specs: list[RunSpec]
     left_out: list[str] = field(default_factory=list)
+    duplicates: list[str] = field(default_factory=list)
 
 
 def _check_filters(preset: Preset, algos: Sequence[str] | None, envs: Sequence[str] | None) -> None:
@@ -43,14 +45,27 @@ def plan(preset: Preset, algos: Sequence[str] | None = None, envs: Sequence[str]
         raise SpecError("\n".join(f"preset `{preset.name}`: {_unknown(name)}" for name in missing))
     left_out = [f"algorithm `{name}` left out: {_unknown(name)}" for name in missing]
     wanted = [name for name in (algos or preset.algorithms()) if name not in missing]
-    specs = preset.expand(algos=wanted, envs=envs, seeds=seeds, resolve=ALGORITHMS.resolve) if wanted else []
+    specs, duplicates = _distinct(preset, preset.expand(algos=wanted, envs=envs, seeds=seeds, resolve=ALGORITHMS.resolve)
+                                  if wanted else [])
     built, problems, broken = _build_algorithms(preset, specs)
     left_out += broken.values()
     specs = [s for s in specs if s.algo not in broken]
     problems += _check_solvers(preset, specs, built)
     if problems:
         raise SpecError("\n".join(dict.fromkeys(problems)))
-    return Plan(specs, left_out)
+    return Plan(specs, left_out, duplicates)
+
+
+def _distinct(preset: Preset, specs: list[RunSpec]) -> tuple[list[RunSpec], list[str]]:
+    """Each run once, in preset order, and a message for each run the preset names n > 1 times."""
+    counts: dict[str, int] = {}
+    first: dict[str, RunSpec] = {}
+    for spec in specs:
+        counts[spec.run_id] = counts.get(spec.run_id, 0) + 1
+        first.setdefault(spec.run_id, spec)
+    said = [f"{preset.locate(first[rid])}: {first[rid].label} on {first[rid].env_id} seed={first[rid].seed} is named "
+            f"{n} times in the preset (the same spec); it runs once" for rid, n in counts.items() if n > 1]
+    return list(first.values()), said
 
 
 def _unknown(name: str) -> str:
@@ -82,21 +97,19 @@ def _build_algorithms(preset: Preset, specs: list[RunSpec]) -> tuple[dict[str, A
 
 
 def _check_solvers(preset: Preset, specs: list[RunSpec], built: dict[str, Any]) -> list[str]:
-    """Build the env and inner solver of each distinct setting of a built-in outer loop once (see `check_solver`)."""
-    from baselines.outer_loop import MultiplierMethod
+    """Build the env and inner solver of each distinct setting once, for every algorithm alike (see `check_solver`);
+    an algorithm that asks for a safety layer (a true `safety_layer` attribute) is checked with one."""
     from baselines.solver import check_solver
 
     problems, seen = [], set()
     for spec in specs:
-        algorithm = built.get(json_key([spec.algo, spec.params]))
-        if not isinstance(algorithm, MultiplierMethod):
-            continue
-        key = json_key([spec.env_id, spec.env_kwargs, spec.learner, spec.learner_kwargs, algorithm.safety_layer])
+        safety_layer = bool(getattr(built.get(json_key([spec.algo, spec.params])), "safety_layer", False))
+        key = json_key([spec.env_id, spec.env_kwargs, spec.learner, spec.learner_kwargs, spec.budget, safety_layer])
         if key in seen:
             continue
         seen.add(key)
         try:
-            check_solver(spec, algorithm.safety_layer)
+            check_solver(spec, safety_layer)
         except Exception as exc:  # whatever the env or the learner rejects, said before any training
             ours = isinstance(exc, KeyError | TypeError | ValueError)
             problems.append(f"{preset.locate(spec)}: {exc if ours else f'{type(exc).__name__}: {exc}'}")

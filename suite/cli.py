@@ -52,7 +52,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     preset = load_preset(args.preset)
     planned = plan(preset, algos=args.algo, envs=args.env, seeds=args.seeds)
-    for message in planned.left_out:
+    for message in planned.left_out + planned.duplicates:
         _warn(message)
     specs = planned.specs
     if not specs:
@@ -114,6 +114,16 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds > 0, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a number of seconds > 0, got {text}")
+    return value
+
+
 def _executor(name: str) -> str:
     if name not in EXECUTORS:
         raise argparse.ArgumentTypeError(str(unknown("executor", name, EXECUTORS)))
@@ -131,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("preset")
     run.add_argument("--algo", action="append", help="only this algorithm (repeatable)")
     run.add_argument("--env", action="append", help="only this env id (repeatable)")
-    run.add_argument("--seeds", type=_positive_int, help="only the first N seeds (0..N-1)")
+    run.add_argument("--seeds", type=_positive_int, help="only the first N of the preset's seeds (at most as many as it has)")
     run.add_argument("--results", default="results", help="results store folder (default: results)")
     run.add_argument("--executor", type=_executor,
                      help="serial (in this process), process (one process per run) or ray (one Ray task per run); "
@@ -140,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "ray: CPUs of the local Ray started when no --ray-address)")
     run.add_argument("--ray-address", help="join this Ray cluster (e.g. auto, or ray://head:10001) instead of a local Ray; "
                      "the results folder must be on a filesystem every node mounts")
-    run.add_argument("--run-timeout", type=float, metavar="SECONDS",
+    run.add_argument("--run-timeout", type=_positive_seconds, metavar="SECONDS",
                      help="a run that takes longer (in one attempt) is recorded as failed")
     run.add_argument("--quiet", action="store_true",
                      help="no progress display (it is off anyway when stderr is not a terminal)")

@@ -104,10 +104,15 @@ class Registry:
         """The factory's defaults overridden by `params`; unknown names and mistyped values are rejected."""
         spec = self.get(name)
         valid = sorted(spec.defaults)
+        wrong = [key for key in params if key not in spec.defaults]
+        if len(wrong) == 1:
+            hint = did_you_mean(wrong[0], valid)
+            raise RegistryError(f"`{name}` has no parameter `{wrong[0]}`.{hint} Valid: {', '.join(valid) or '(none)'}.")
+        if wrong:  # every unknown name at once, each with its closest valid one
+            said = ", ".join(f"`{key}`" + (f" ({hint.strip().lower()})" if (hint := did_you_mean(key, valid)) else "")
+                             for key in wrong)
+            raise RegistryError(f"`{name}` has no parameters {said}. Valid: {', '.join(valid) or '(none)'}.")
         for key, value in params.items():
-            if key not in spec.defaults:
-                hint = did_you_mean(key, valid)
-                raise RegistryError(f"`{name}` has no parameter `{key}`.{hint} Valid: {', '.join(valid) or '(none)'}.")
             default = spec.defaults[key]
             ok = default is None or isinstance(value, type(default)) or (isinstance(default, float) and isinstance(value, int))
             if not ok or (isinstance(value, bool) and not isinstance(default, bool)):

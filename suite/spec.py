@@ -152,13 +152,16 @@ class Preset:
         seeds: int | None = None,
         resolve: Any = None,
     ) -> list[RunSpec]:
-        """All RunSpecs, filtered by algorithm names and env ids; `seeds` keeps the first N seeds.
+        """All RunSpecs, filtered by algorithm names and env ids; `seeds` keeps the first N of the preset's seeds.
 
         `resolve(name, params)` fills an algorithm's defaults and rejects unknown parameters (the registry's);
-        what it rejects is raised as a SpecError that says where in the preset the parameters were written.
+        what it rejects, in every entry at once, is raised as one SpecError that says where each was written.
         """
-        chosen_seeds = self.seeds if seeds is None else tuple(range(seeds))
-        specs = []
+        if seeds is not None and seeds > len(self.seeds):
+            raise SpecError(f"--seeds {seeds}: preset `{self.name}` has {len(self.seeds)} seeds ({_listed(self.seeds)}); "
+                            f"ask for at most {len(self.seeds)}, or list more seeds in the preset")
+        chosen_seeds = self.seeds if seeds is None else self.seeds[:seeds]
+        specs, problems = [], []
         for i, exp in enumerate(self.experiments):
             env_id = exp["env"]
             if envs and env_id not in envs:
@@ -172,14 +175,22 @@ class Preset:
                     try:
                         resolved = resolve(name, params) if resolve else params
                     except (KeyError, TypeError, ValueError) as exc:
-                        raise SpecError(f"{self.where(i, j)}: {exc}") from exc
+                        problems.append(f"{self.where(i, j)}: {exc}")
+                        continue
                     for seed in chosen_seeds:
                         specs.append(RunSpec(
                             benchmark=self.name, algo=name, params=resolved, env_id=env_id, seed=seed, budget=budget,
                             env_kwargs=exp.get("env_kwargs", {}), learner=exp.get("learner", "policy-iteration"),
                             learner_kwargs={**exp.get("learner_kwargs", {}), **algo.get("learner_kwargs", {})},
                         ))
+        if problems:
+            raise SpecError("\n".join(dict.fromkeys(problems)))
         return specs
+
+
+def _listed(seeds: Sequence[int]) -> str:
+    """`0..9` for a range from 0, else the seeds themselves."""
+    return f"0..{len(seeds) - 1}" if tuple(seeds) == tuple(range(len(seeds))) else ", ".join(map(str, seeds))
 
 
 def json_key(value: Any) -> str:

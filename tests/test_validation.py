@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import re
 import sys
 import textwrap
@@ -312,3 +313,96 @@ def test_a_broken_entry_point_does_not_hide_the_builtins(tmp_path, monkeypatch, 
 
 def test_tiny_preset_is_valid(tmp_path):
     assert len(plan(load_preset(str(_preset(tmp_path, TINY_PRESET)))).specs) == 2
+
+
+# mistakes that used to pass the pre-flight check and fail (or mislead) later
+
+
+@pytest.fixture
+def out_of_tree():
+    """A registered out-of-tree algorithm that is no built-in outer loop: it yields no records."""
+
+    @ALGORITHMS.register("test-out-of-tree")
+    def factory(scale: float = 1.0):
+        """Test-only: trains nothing."""
+        return type("Nothing", (), {"run": lambda self, ctx: iter(())})()
+
+    yield "test-out-of-tree"
+    ALGORITHMS._specs.pop("test-out-of-tree", None)
+
+
+@pytest.mark.parametrize(("experiment", "message"), [
+    ('env = "icrl/Grdi-v0"', "no env `icrl/Grdi-v0`. Did you mean `icrl/Grid-v0`?"),
+    ('learner = "PPOO"\nbudget = { iterations = 2, steps_per_iter = 1000 }', "no learner `PPOO`. Did you mean `PPO`?"),
+    ('learner = "PPO"\nbudget = { iterations = 2, steps_per_iter = 2048 }\nlearner_kwargs = { gama = 0.9 }',
+     "learner `PPO` has no option `gama` (in learner_kwargs). Did you mean `gamma`?"),
+])
+def test_an_out_of_tree_algorithm_gets_the_env_and_learner_checks(tmp_path, finished, capsys, out_of_tree, experiment,
+                                                                  message):
+    body = f'seeds = 1\n[[experiment]]\n{experiment}\n'
+    body += "" if "env =" in experiment else 'env = "icrl/Grid-v0"\n'
+    body += "" if "budget =" in experiment else "budget = { iterations = 2 }\n"
+    err = _refused(finished, ["run", str(_preset(tmp_path, body + f'[[experiment.algo]]\nname = "{out_of_tree}"\n'))], capsys)
+    assert message in err
+
+
+LINEAR = 'env = "icrl/LinearSystem-v0"\nlearner = "{learner}"\nbudget = {{ iterations = 2, steps_per_iter = {steps} }}\n'
+DEEP_MISTAKES = [
+    (LINEAR.format(learner="TD3", steps=0), 'name = "lagrangian"',
+     "budget.steps_per_iter = 0: learner `TD3` would train nothing in any outer iteration"),
+    (LINEAR.format(learner="PPO", steps=100), 'name = "lagrangian"',
+     "budget.steps_per_iter = 100 is not a multiple of PPO's rollout of 2048 steps (n_steps = 2048, 1 env): it collects "
+     "whole rollouts, so its iterations would not take 100 steps each; set learner_kwargs.n_steps to a divisor of 100 "
+     "(e.g. 100) or budget.steps_per_iter to a multiple of 2048"),
+    (LINEAR.format(learner="TD3", steps=100).replace("LinearSystem", "ConstrainedPendulum"), 'name = "safety-layer"\n'
+     'learner_kwargs = { safety_model = "exact" }', "safety_model = 'exact' needs an env with `next_constraint_model"),
+    (LINEAR.format(learner="TD3", steps=100), 'name = "safety-layer"\nlearner_kwargs = { safety_signal = "constrant" }',
+     "learner_kwargs `safety_signal` = 'constrant': icrl/LinearSystem-v0's step() info has no `constrant`. Did you mean "
+     "`constraint`? Its numeric entries: "),
+    (LINEAR.format(learner="TD3", steps=100) + 'learner_kwargs = { tensorboard_log = "tb" }\n', 'name = "lagrangian"',
+     "learner_kwargs `tensorboard_log` needs the tensorboard package, which is not installed"),
+]
+
+
+@pytest.mark.parametrize(("experiment", "algo", "message"), DEEP_MISTAKES, ids=[m[:40] for *_, m in DEEP_MISTAKES])
+def test_deep_learner_budget_and_safety_mistakes_are_refused_before_training(tmp_path, finished, capsys, experiment, algo,
+                                                                             message):
+    if "tensorboard" in message and importlib.util.find_spec("tensorboard") is not None:
+        pytest.skip("tensorboard is installed here")
+    body = f"seeds = 1\n[[experiment]]\n{experiment}[[experiment.algo]]\n{algo}\n"
+    assert message in _refused(finished, ["run", str(_preset(tmp_path, body))], capsys)
+
+
+def test_every_unknown_parameter_is_listed_at_once(tmp_path, finished, capsys):
+    body = _grid('name = "al-rl"\nparams = { rh0 = 1.0, lrr = 0.1 }') + '[[experiment.algo]]\nname = "lagrangian"\n' \
+        'params = { lamm0 = -1.0 }\n'
+    err = _refused(finished, ["run", str(_preset(tmp_path, body))], capsys)
+    assert "icrl-bench: error: 2 mistakes, nothing was run:" in err
+    assert "`al-rl` has no parameters `rh0` (did you mean `rho0`?), `lrr` (did you mean `lr`?). Valid: " in err
+    assert "(`lagrangian`): `lagrangian` has no parameter `lamm0`. Did you mean `lam0`?" in err
+
+
+def test_a_negative_run_timeout_is_refused(finished, capsys):
+    for bad in ("-1", "0", "nan", "soon"):
+        with pytest.raises(SystemExit):
+            main(["run", "tabular", "--run-timeout", bad, "--results", str(finished)])
+        assert "argument --run-timeout: must be a number of seconds > 0" in capsys.readouterr().err
+
+
+def test_seeds_n_takes_the_first_n_listed_seeds(tmp_path, finished, capsys):
+    preset = load_preset(str(_preset(tmp_path, _grid(top="seeds = [10, 20, 30]"))))
+    assert sorted({s.seed for s in plan(preset, seeds=2).specs}) == [10, 20]
+    err = _refused(finished, ["run", str(tmp_path / "mine.toml"), "--seeds", "4"], capsys)
+    assert "--seeds 4: preset `mine` has 3 seeds (10, 20, 30); ask for at most 3, or list more seeds in the preset" in err
+
+
+def test_a_run_named_twice_runs_once_and_says_so(tmp_path, capsys):
+    body = _grid('name = "lagrangian"', top="seeds = 2") + '[[experiment.algo]]\nname = "lagrangian"\n'
+    path = _preset(tmp_path, body)
+    planned = plan(load_preset(str(path)))
+    assert len(planned.specs) == 2 and len({s.run_id for s in planned.specs}) == 2
+    assert len(planned.duplicates) == 2 and "is named 2 times in the preset (the same spec); it runs once" in \
+        planned.duplicates[0]
+    assert main(["run", str(path), "--results", str(tmp_path / "results"), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "mine: 2 runs" in err and "done 2, skipped (already done) 0" in err and "it runs once" in err
