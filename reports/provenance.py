@@ -42,7 +42,7 @@ def benchmark_provenance(store: ResultsStore, benchmark: str) -> dict[str, Any]:
         budgets.setdefault(spec.env_id, set()).add(
             f"K = {b.iterations} outer iterations" + (f" × {b.steps_per_iter:,} learner steps" if b.steps_per_iter else "")
             + f", {b.eval_episodes} eval episodes")
-        statuses[status.get("status", "new")] += 1
+        statuses[run.state()] += 1
         wall += float(status.get("wall_s", 0.0) or 0.0)
         starts += [status["started"]] if status.get("started") else []
         ends += [status["finished"]] if status.get("finished") else []

@@ -64,7 +64,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     summary = run_benchmark(specs, store, quiet=args.quiet, executor=args.executor or preset.executor, workers=args.workers,
                             ray_address=args.ray_address, run_timeout=args.run_timeout, imports=imports)
     print(f"done {summary.done}, skipped (already done) {summary.skipped}, locked by another process {summary.locked}, "
-          f"interrupted {summary.interrupted + summary.not_started}, failed {len(summary.failed)}, "
+          f"interrupted {summary.interrupted}, not started {summary.not_started}, failed {len(summary.failed)}, "
           f"unreadable {len(summary.unreadable)}", file=sys.stderr)
     if summary.failed:
         print(f"{len(summary.failed)} failed runs (traceback in each run's status.json):", file=sys.stderr)
@@ -76,9 +76,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if summary.store_error:
         print(f"icrl-bench: error: {summary.store_error}", file=sys.stderr)
         return 1
-    if summary.interrupted or summary.not_started:
-        print("interrupted: run the same command again to resume", file=sys.stderr)
-        return 130
+    if summary.aborted or summary.interrupted or summary.not_started:
+        cause = f" by {summary.aborted}" if summary.aborted else ""
+        print(f"interrupted{cause}: {summary.interrupted} runs stopped (each resumes from its last finished iteration), "
+              f"{summary.not_started} not started: run the same command again to resume", file=sys.stderr)
+        return 143 if summary.aborted == "SIGTERM" else 130
     return 0 if summary.ok and not planned.left_out else 1
 
 
@@ -195,6 +197,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except StoreWriteError as exc:
         _error(exc)
         return 1
+    except KeyboardInterrupt:  # outside a benchmark's own handling (loading, reporting): no traceback
+        print("icrl-bench: interrupted", file=sys.stderr)
+        return 130
     except (KeyError, TypeError, ValueError) as exc:
         _error(exc)
         return 2

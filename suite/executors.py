@@ -36,7 +36,7 @@ from typing import Any, Protocol
 
 from suite.errors import unknown
 from suite.registry import ALGORITHMS
-from suite.runner import execute, record_failure
+from suite.runner import Terminated, execute, raise_terminated, record_failure, record_interrupted
 from suite.spec import RunSpec
 from suite.store import ResultsStore
 
@@ -214,6 +214,7 @@ def _process_main(spec_dict: dict[str, Any], root: str, modules: list[str], path
         os.sched_setaffinity(0, {core})
     _die_with_command(lifeline)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the command decides; the stop flag reaches the run
+    signal.signal(signal.SIGTERM, raise_terminated)  # a scheduler signals every process: leave the run interrupted
     spec = RunSpec.from_dict(spec_dict)
     store = ResultsStore(root)
     last = [0.0]
@@ -230,6 +231,8 @@ def _process_main(spec_dict: dict[str, Any], root: str, modules: list[str], path
     try:
         _prepare_worker(modules, paths)
         outcome = execute(spec, store, progress=send_progress, timeout=timeout, should_stop=StopFlag(Path(stop_path)).is_set)
+    except Terminated:  # execute() has recorded it interrupted
+        outcome = "interrupted"
     except Exception as exc:  # the worker itself failed (an import, say): record it like a run failure
         import traceback
 
@@ -308,9 +311,10 @@ class ProcessExecutor:
                     slot.lifeline.close()
                     finished(slot.spec, slot.outcome or self._died(slot, store))
         finally:
-            for slot in running:  # an abort (second Ctrl-C): the runs stay resumable from their checkpoints
+            for slot in running:  # an abort (second Ctrl-C, SIGTERM): the runs stay resumable from their checkpoints
                 slot.process.kill()
                 slot.process.join(timeout=5)
+                record_interrupted(slot.spec, store)
 
     @staticmethod
     def _drain(slot: _Slot, progress: Progress) -> None:

@@ -45,6 +45,15 @@ class _Rows:
         return [r for r in self.old_curve if r.get("k", -1) < first] + self.new_curve
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (what `timeout`, SLURM and docker send): stop at once, like a second Ctrl-C; runs stay resumable."""
+
+
+def raise_terminated(signum: int, frame: Any) -> None:
+    """A SIGTERM handler: turn the signal into `Terminated` where the process is."""
+    raise Terminated
+
+
 class RunTimeout(TimeoutError):
     """A run took longer than its `--run-timeout`."""
 
@@ -143,6 +152,14 @@ def _execute_locked(spec: RunSpec, run: RunDir, previous: dict[str, Any], progre
     return status["status"]
 
 
+def record_interrupted(spec: RunSpec, store: ResultsStore) -> None:
+    """Mark a run interrupted from outside it, once its killed process has let go of its lock (it stays resumable)."""
+    run = store.run(spec)
+    with run.lock() as acquired:
+        if acquired and run.status()["status"] == "running":
+            run.write_status({**run.status(), "status": "interrupted", "finished": _now()})
+
+
 def record_failure(spec: RunSpec, store: ResultsStore, error: str, trace: str) -> bool:
     """Mark a run failed from outside it (its worker died or was killed); False when another process holds it."""
     run = store.run(spec)
@@ -170,10 +187,13 @@ class Summary:
     not_started: int = 0
     unreadable: list[tuple[RunSpec, str]] = field(default_factory=list)
     store_error: str = ""
+    aborted: str = ""
+    """What stopped the benchmark at once ("SIGTERM", "Ctrl-C"), "" when nothing did."""
 
     @property
     def ok(self) -> bool:
-        return not (self.failed or self.interrupted or self.not_started or self.unreadable or self.store_error)
+        return not (self.failed or self.interrupted or self.not_started or self.unreadable or self.store_error
+                    or self.aborted)
 
     def count(self, spec: RunSpec, outcome: str, store: ResultsStore) -> None:
         """Add one run's outcome (failures take their reason from the store)."""
@@ -269,8 +289,9 @@ class Display:
 
 
 @contextmanager
-def _graceful_sigint(stop: Any, display: Display) -> Iterator[None]:
-    """First Ctrl-C: ask every run to stop after its current iteration; the second one interrupts at once."""
+def _stop_signals(stop: Any, display: Display) -> Iterator[None]:
+    """First Ctrl-C: ask every run to stop after its current iteration; the second one interrupts at once, and so does
+    SIGTERM (a scheduler's grace period is seconds, an iteration may be minutes): runs resume from their checkpoints."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -281,11 +302,16 @@ def _graceful_sigint(stop: Any, display: Display) -> Iterator[None]:
         stop.set()
         display.write("stopping: the current runs stop after their current iteration (Ctrl-C again to abort now)")
 
-    previous = signal.signal(signal.SIGINT, on_sigint)
+    def on_sigterm(signum: int, frame: Any) -> None:
+        stop.set()
+        raise Terminated
+
+    previous = signal.signal(signal.SIGINT, on_sigint), signal.signal(signal.SIGTERM, on_sigterm)
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        signal.signal(signal.SIGINT, previous[0])
+        signal.signal(signal.SIGTERM, previous[1])
 
 
 def run_benchmark(
@@ -323,19 +349,28 @@ def run_benchmark(
     stop = StopFlag.create(store.root)
     outcomes: dict[str, str] = {}
 
+    def started(spec: RunSpec) -> None:
+        outcomes[spec.run_id] = "interrupted"  # until it reports another outcome
+        display.started(spec)
+
     def finished(spec: RunSpec, outcome: str) -> None:
         outcomes[spec.run_id] = outcome
         display.finished(spec, outcome)
 
     try:
-        with _graceful_sigint(stop, display):
+        with _stop_signals(stop, display):
             if pending:
-                runner.run(pending, store, display.started, display.progress, finished, stop)
+                runner.run(pending, store, started, display.progress, finished, stop)
     except StoreWriteError as exc:
         summary.store_error = str(exc)
+    except KeyboardInterrupt as exc:  # a second Ctrl-C or SIGTERM: the executor left its runs interrupted
+        summary.aborted = "SIGTERM" if isinstance(exc, Terminated) else "Ctrl-C"
     finally:
         display.close()
         stop.remove()
     for spec in pending:
-        summary.count(spec, outcomes.get(spec.run_id, "not-started"), store)
+        outcome = outcomes.get(spec.run_id, "not-started")
+        if outcome == "interrupted" and store.run(spec).status()["status"] == "new":  # killed before it wrote anything
+            outcome = "not-started"
+        summary.count(spec, outcome, store)
     return summary

@@ -147,6 +147,26 @@ class RunDir:
                              f"{STORE_SCHEMA}: report it with the icrl-bench that wrote it, or recompute it")
         return status
 
+    def state(self) -> str:
+        """The run's status, or `stale` for a run marked running whose process is gone (its lock is free: the kernel
+        releases a dead holder's flock, so kill -9, a lost node or a reboot all read as stale, never as running)."""
+        status = self.status()["status"]
+        return "stale" if status == "running" and not self.held() else status
+
+    def held(self) -> bool:
+        """Whether a live process holds this run's lock (False when there is no lock file)."""
+        try:
+            fd = os.open(self.path / ".lock", os.O_RDONLY)
+        except OSError:
+            return False
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        finally:
+            os.close(fd)  # closing drops the probe's own lock, if it got one
+        return False
+
     def write_status(self, status: dict[str, Any]) -> None:
         atomic_write(self.path / "status.json", json.dumps({**status, "schema": STORE_SCHEMA}, indent=2, sort_keys=True))
 

@@ -139,7 +139,7 @@ def runs_frame(store: ResultsStore, benchmark: str | None = None, run_ids: Colle
     rows = []
     for run in runs:
         spec, status, records = run.spec(), run.status(), run.records()
-        rows.append({**_spec_row(spec, records, labels), "status": status["status"], "error": status.get("error", ""),
+        rows.append({**_spec_row(spec, records, labels), "status": run.state(), "error": status.get("error", ""),
                      "wall_s": status.get("wall_s", math.nan),
                      **run_metrics(pd.DataFrame([r.to_dict() for r in records]))})
     if not rows:

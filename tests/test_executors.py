@@ -25,6 +25,7 @@ from suite.registry import ALGORITHMS, register
 from suite.runner import execute, run_benchmark
 from suite.spec import Budget, RunSpec, load_preset
 from suite.store import ResultsStore
+from suite.tables import runs_frame
 
 ROOT = Path(__file__).resolve().parent.parent
 CLI = [sys.executable, "-c", "import sys; from suite.cli import main; sys.exit(main())"]
@@ -230,6 +231,8 @@ def test_sigkill_then_rerun_loses_nothing_and_recomputes_no_finished_run(tmp_pat
     finished = {i: s for i, s in before.items() if s["status"] == "done"}
     cut = [i for i, s in before.items() if s["status"] == "running"]  # killed part-way, with their checkpoints
     assert finished and cut, {i: (s["status"], s.get("error")) for i, s in before.items()}
+    assert {store.run(spec_of[i]).state() for i in cut} == {"stale"}  # their process is gone: not shown as running
+    assert {"done", "stale"} <= set(runs_frame(store, "kill").status) <= {"done", "stale", "new"}  # new: killed at once
 
     rerun = subprocess.run(_command(preset, results, "--executor", "process", "--workers", "2", "--quiet"),
                            env=_env(), capture_output=True, text=True, timeout=60)
@@ -358,3 +361,86 @@ def test_each_process_worker_gets_a_core_of_its_own(tmp_path: Path) -> None:
     records = [r for run in store.runs("cores") for r in run.records()]
     assert [r.eval_return for r in records] == [1.0] * 4  # one core each
     assert {r.eval_violation for r in records} == set(map(float, cores[:2]))  # the two workers on different cores
+
+
+@pytest.mark.parametrize("executor", ["serial", "process"])
+def test_sigterm_interrupts_at_once_says_so_and_the_rerun_resumes(tmp_path: Path, executor: str) -> None:
+    preset = _preset(tmp_path, rows=4, cols=20, iterations=40, seeds=2, name="term")
+    results = tmp_path / "results"
+    store = ResultsStore(results)
+    proc = subprocess.Popen(_command(preset, results, "--executor", executor, "--workers", "2", "--quiet"),
+                            env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while not any(len(r.records()) > 2 for r in store.runs("term")):
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 143, err
+    assert "interrupted by SIGTERM: " in err and "run the same command again to resume" in err and "Traceback" not in err
+    states = {run.path.name: run.state() for run in store.runs("term")}
+    assert "interrupted" in states.values() and not {"running", "stale"} & set(states.values()), states
+    assert f"interrupted {list(states.values()).count('interrupted')}, not started {6 - len(states)}" in err
+    rerun = subprocess.run(_command(preset, results, "--quiet"), env=_env(), capture_output=True, text=True, timeout=60)
+    assert rerun.returncode == 0, rerun.stderr
+    reference = ResultsStore(tmp_path / "reference")
+    assert run_benchmark(_specs(preset), reference, quiet=True).ok
+    assert _records(store, "term") == _records(reference, "term")
+
+
+SLOW_ALGORITHM = """
+import time
+from suite.registry import register
+from suite.records import IterationRecord
+
+
+class Slow:
+    def run(self, ctx):
+        for k in range(ctx.spec.budget.iterations):
+            time.sleep(1.0)
+            yield IterationRecord(k=k, env_steps=k, wall_s=0.0, lam=0.0, rho=0.0, eval_return=1.0, eval_violation=0.0,
+                                  eval_discounted_violation=0.0, train_violation=0.0, train_violation_steps=0,
+                                  solved=False)
+
+
+@register("test-slow")
+def slow():
+    \"\"\"Test-only: one second per iteration.\"\"\"
+    return Slow()
+"""
+
+
+def test_a_second_ctrl_c_under_the_process_executor_leaves_no_run_running(tmp_path: Path) -> None:
+    (tmp_path / "slow_algorithm.py").write_text(SLOW_ALGORITHM)
+    preset = tmp_path / "twice-c.toml"
+    preset.write_text('seeds = 3\n[[experiment]]\nenv = "icrl/Grid-v0"\nbudget = { iterations = 20 }\n'
+                      '[[experiment.algo]]\nname = "test-slow"\n')
+    results = tmp_path / "results"
+    store = ResultsStore(results)
+    env = {**_env(), "PYTHONPATH": os.pathsep.join([str(tmp_path), _env()["PYTHONPATH"]])}
+    command = [*CLI, "--import", "slow_algorithm", "run", str(preset), "--results", str(results), "--executor", "process",
+               "--workers", "2", "--quiet"]
+    proc = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while not any(len(r.records()) >= 1 for r in store.runs("twice-c")):
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "interrupted by Ctrl-C: " in err
+    assert not {"running", "stale"} & {run.state() for run in store.runs("twice-c")}
+
+
+def test_a_run_marked_running_is_stale_once_no_process_holds_its_lock(tmp_path: Path) -> None:
+    store = ResultsStore(tmp_path)
+    spec = _specs(_preset(tmp_path, seeds=1))[0]
+    run = store.run(spec)
+    run.path.mkdir(parents=True)
+    run.write_spec(spec)
+    run.write_status({"status": "running"})
+    with run.lock() as acquired:
+        assert acquired and run.state() == "running"
+    assert run.state() == "stale" and run.status()["status"] == "running"
