@@ -1,13 +1,15 @@
-"""`icrl-bench`: list what is registered, run a preset into a results store, build reports, export tables."""
+"""`icrl-bench`: list what is registered, plan and run a preset into a results store, see where a store stands, build
+reports, export tables."""
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from suite.errors import unknown
+from suite.errors import SpecError, unknown
 from suite.executors import EXECUTORS
 from suite.registry import ALGORITHMS
 from suite.spec import load_preset, preset_names
@@ -24,7 +26,7 @@ def _cmd_list(args: argparse.Namespace) -> int:
         defaults = ", ".join(f"{k}={v!r}" for k, v in spec.defaults.items()) or "no parameters"
         print(f"  {spec.name:<16} {defaults}\n  {'':<16} {spec.summary}")
     print("envs:")
-    for env_id in envs.ICRL_IDS:
+    for env_id in [*envs.ICRL_IDS, *args.imported_envs]:
         spec = gym.spec(env_id)
         print(f"  {env_id:<32} {spec.entry_point}  (max_episode_steps={spec.max_episode_steps})")
     from baselines.learners import learner_names
@@ -59,9 +61,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"nothing to run: preset `{preset.name}` has no runs for --algo {args.algo} --env {args.env}", file=sys.stderr)
         return 2
     store = ResultsStore(args.results)
+    executor = args.executor or preset.executor
+    if len(specs) >= PLAN_LINE_RUNS:
+        from suite.forecast import forecast, summary_line
+
+        slots = _slots(executor, args.workers)
+        print(summary_line(preset.name, specs, forecast(specs, store, slots), slots), file=sys.stderr)
     print(f"{preset.name}: {len(specs)} runs -> {store.root}/{preset.name}", file=sys.stderr)
     imports = [m for m in args.imports if m not in ALGORITHMS.import_errors]
-    summary = run_benchmark(specs, store, quiet=args.quiet, executor=args.executor or preset.executor, workers=args.workers,
+    summary = run_benchmark(specs, store, quiet=args.quiet, executor=executor, workers=args.workers,
                             ray_address=args.ray_address, run_timeout=args.run_timeout, imports=imports)
     print(f"done {summary.done}, skipped (already done) {summary.skipped}, locked by another process {summary.locked}, "
           f"interrupted {summary.interrupted}, not started {summary.not_started}, failed {len(summary.failed)}, "
@@ -84,6 +92,37 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0 if summary.ok and not planned.left_out else 1
 
 
+PLAN_LINE_RUNS = 20  # `run` of at least this many runs first prints the plan's one-line summary
+
+
+def _slots(executor: str, workers: int | None) -> int:
+    """How many runs the executor runs at once (serial: one; process and a local Ray: --workers, else the cores)."""
+    return 1 if executor == "serial" else workers or os.cpu_count() or 1
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from suite.checks import plan
+    from suite.forecast import forecast, render
+
+    preset = load_preset(args.preset)
+    planned = plan(preset, algos=args.algo, envs=args.env, seeds=args.seeds)
+    for message in planned.left_out + planned.duplicates:
+        _warn(message)
+    slots = _slots(args.executor or preset.executor, args.workers)
+    print(render(preset.name, planned.specs, forecast(planned.specs, ResultsStore(args.results), slots), slots))
+    return 0
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    from suite.status import render, store_status
+
+    root = Path(args.results_dir)
+    if not root.is_dir():
+        raise SpecError(f"results store `{root}` does not exist ({root.resolve()} is no folder)")
+    print(render(store_status(ResultsStore(root)), str(root)))
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from reports.build import build_report
 
@@ -99,6 +138,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from suite.tables import iterations_frame, runs_frame
 
     store = ResultsStore(args.results_dir)
+    if args.benchmark and args.benchmark not in store.benchmarks():
+        raise unknown("benchmark", args.benchmark, store.benchmarks(), f"In {store.root}")
     _warn_unreadable(store, args.benchmark)
     frame = iterations_frame(store, args.benchmark) if args.table == "iterations" else runs_frame(store, args.benchmark)
     frame.drop(columns=["params", "learner_kwargs", "env_kwargs"], errors="ignore").to_csv(args.out, index=False)
@@ -140,16 +181,21 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("list", help="algorithms with their defaults, envs, presets").set_defaults(func=_cmd_list)
 
     run = sub.add_parser("run", help="run a preset (a shipped name or a .toml path) into the results store")
-    run.add_argument("preset")
-    run.add_argument("--algo", action="append", help="only this algorithm (repeatable)")
-    run.add_argument("--env", action="append", help="only this env id (repeatable)")
-    run.add_argument("--seeds", type=_positive_int, help="only the first N of the preset's seeds (at most as many as it has)")
-    run.add_argument("--results", default="results", help="results store folder (default: results)")
-    run.add_argument("--executor", type=_executor,
-                     help="serial (in this process), process (one process per run) or ray (one Ray task per run); "
-                     "default: the preset's `executor` (serial where it names none)")
-    run.add_argument("--workers", type=_positive_int, help="runs at once (process: default the number of cores; "
-                     "ray: CPUs of the local Ray started when no --ray-address)")
+    plan = sub.add_parser("plan", help="what `run` would do: the preset's runs by env and configuration, which the store "
+                          "has, and an estimate of the time from the store's measured rates of similar runs")
+    for command in (run, plan):
+        command.add_argument("preset")
+        command.add_argument("--algo", action="append", help="only this algorithm (repeatable)")
+        command.add_argument("--env", action="append", help="only this env id (repeatable)")
+        command.add_argument("--seeds", type=_positive_int,
+                             help="only the first N of the preset's seeds (at most as many as it has)")
+        command.add_argument("--results", default="results", help="results store folder (default: results)")
+        command.add_argument("--executor", type=_executor,
+                             help="serial (in this process), process (one process per run) or ray (one Ray task per "
+                             "run); default: the preset's `executor` (serial where it names none)")
+        command.add_argument("--workers", type=_positive_int, help="runs at once (process: default the number of cores; "
+                             "ray: CPUs of the local Ray started when no --ray-address)")
+    plan.set_defaults(func=_cmd_plan)
     run.add_argument("--ray-address", help="join this Ray cluster (e.g. auto, or ray://head:10001) instead of a local Ray; "
                      "the results folder must be on a filesystem every node mounts")
     run.add_argument("--run-timeout", type=_positive_seconds, metavar="SECONDS",
@@ -157,6 +203,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true",
                      help="no progress display (it is off anyway when stderr is not a terminal)")
     run.set_defaults(func=_cmd_run)
+
+    status = sub.add_parser("status", help="per benchmark of a results store: runs done, running, stale, failed, "
+                            "interrupted, with each failure's reason")
+    status.add_argument("results_dir", nargs="?", default="results", help="results store folder (default: results)")
+    status.set_defaults(func=_cmd_status)
 
     report = sub.add_parser("report", help="build the leaderboard report from a results store")
     report.add_argument("results_dir")
@@ -174,6 +225,9 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--out", required=True)
     export.add_argument("--benchmark")
     export.set_defaults(func=_cmd_export)
+    for command in sub.choices.values():  # --import anywhere on the command line, also after the command's name
+        command.add_argument("--import", dest="imports_after", action="append", default=[], metavar="MODULE",
+                             help="import MODULE first (as before the command); repeatable")
     return parser
 
 
@@ -186,14 +240,32 @@ def _error(exc: Exception) -> None:
         print(f"icrl-bench: error: {line}", file=sys.stderr)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def _import_modules(args: argparse.Namespace) -> None:
+    """Import every --import module (given before or after the command) from the current folder first, as Python's
+    own `python -m` would; remember the env ids they register, for `list`."""
+    import gymnasium as gym
+
+    args.imports = [*args.imports, *getattr(args, "imports_after", [])]
+    if os.getcwd() not in sys.path and "" not in sys.path:
+        sys.path.insert(0, os.getcwd())
+    before = set(gym.registry)
     for module in args.imports:
         failure = ALGORITHMS.import_module(module)
         if failure:
             _warn(f"--import `{module}` failed: {failure}; what it registers is unavailable, everything else goes on")
+    args.imported_envs = sorted(set(gym.registry) - before)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    args.imported_envs = []
     try:
+        if args.imports or getattr(args, "imports_after", []):
+            _import_modules(args)
         return args.func(args)
+    except BrokenPipeError:  # `icrl-bench list | head`: the reader has gone, which is no error of ours
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except StoreWriteError as exc:
         _error(exc)
         return 1

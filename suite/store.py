@@ -238,18 +238,19 @@ class ResultsStore:
     def run(self, spec: RunSpec) -> RunDir:
         return RunDir(self.root / spec.benchmark / spec.run_id)
 
-    def _folders(self, benchmark: str | None) -> Iterator[RunDir]:
+    def folders(self, benchmark: str | None = None) -> Iterator[RunDir]:
+        """Every run folder that holds a spec, readable or not (cheap: nothing in it is read)."""
         pattern = f"{glob.escape(benchmark)}/*/spec.json" if benchmark else "*/*/spec.json"
         for spec_file in sorted(self.root.glob(pattern)):
             yield RunDir(spec_file.parent)
 
     def runs(self, benchmark: str | None = None) -> Iterator[RunDir]:
         """Every readable run folder (see `unreadable`), optionally of one benchmark only."""
-        return (run for run in self._folders(benchmark) if run.problem() is None)
+        return (run for run in self.folders(benchmark) if run.problem() is None)
 
     def unreadable(self, benchmark: str | None = None) -> list[tuple[RunDir, str]]:
         """The run folders left out of `runs`, each with the reason: truncated, edited by hand, another schema."""
-        return [(run, problem) for run in self._folders(benchmark) if (problem := run.problem()) is not None]
+        return [(run, problem) for run in self.folders(benchmark) if (problem := run.problem()) is not None]
 
     def check_writable(self) -> None:
         """Raise StoreWriteError now, before any run starts, if the store's folder cannot be written."""

@@ -1,8 +1,15 @@
 """The `icrl-bench` command as a user types it: list, run, resume, export, report and its errors."""
 
 import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 from suite.cli import main
+
+CLI = [sys.executable, "-c", "import sys; from suite.cli import main; sys.exit(main())"]
+ROOT = Path(__file__).resolve().parents[1]
 
 ITER_COLUMNS = {"run_id", "benchmark", "algo", "env_id", "seed", "rho0", "c_rho", "k", "env_steps", "lambda", "rho",
                 "eval_return", "eval_violation", "eval_discounted_violation", "train_violation", "solved", "optimum",
@@ -65,3 +72,29 @@ def test_import_registers_an_out_of_tree_algorithm(tmp_path, monkeypatch, capsys
         from suite.registry import ALGORITHMS
 
         ALGORITHMS._specs.pop("user-shaping", None)
+
+
+USER_ENV = """import gymnasium as gym
+
+gym.register("user/Corridor-v0", entry_point="envs.grid:GridEnv", kwargs={"rows": 3, "cols": 4})
+"""
+
+
+def test_import_works_from_the_current_folder_after_the_command_and_list_shows_its_envs(tmp_path):
+    (tmp_path / "user_env.py").write_text(USER_ENV)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}  # the suite importable; the current folder is not on the path
+    listed = subprocess.run([*CLI, "list", "--import", "user_env"], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert listed.returncode == 0, listed.stderr
+    assert "user/Corridor-v0" in listed.stdout and "failed" not in listed.stderr
+
+
+def test_list_into_a_closed_pipe_ends_quietly():
+    command = f"{sys.executable} -c 'import sys; from suite.cli import main; sys.exit(main())' list | head -1"
+    done = subprocess.run(command, shell=True, capture_output=True, text=True, cwd=ROOT)
+    assert done.stdout == "algorithms:\n" and "Traceback" not in done.stderr and "BrokenPipe" not in done.stderr
+
+
+def test_export_of_a_benchmark_the_store_lacks_is_an_error(finished, tmp_path, capsys):
+    assert main(["export", str(finished), "--table", "runs", "--out", str(tmp_path / "x.csv"), "--benchmark", "tinny"]) == 2
+    assert "no benchmark `tinny`. Did you mean `tiny`? In " in capsys.readouterr().err
+    assert not (tmp_path / "x.csv").exists()

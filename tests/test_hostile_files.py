@@ -31,7 +31,7 @@ from suite.tables import runs_frame
 
 def _runs(store: Path) -> dict[str, RunDir]:
     """The tiny benchmark's runs by algorithm."""
-    return {run.spec().algo: run for run in ResultsStore(store)._folders("tiny")}
+    return {run.spec().algo: run for run in ResultsStore(store).folders("tiny")}
 
 
 def _strip(records: list[Any]) -> list[dict[str, Any]]:
