@@ -12,7 +12,7 @@ from pathlib import Path
 from suite.errors import SpecError, unknown
 from suite.executors import EXECUTORS
 from suite.registry import ALGORITHMS
-from suite.spec import load_preset, preset_names
+from suite.spec import load_preset, preset_names, with_overrides
 from suite.store import ResultsStore, StoreWriteError
 
 
@@ -52,7 +52,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from suite.checks import plan
     from suite.runner import run_benchmark
 
-    preset = load_preset(args.preset)
+    preset = with_overrides(load_preset(args.preset), args.set)
     planned = plan(preset, algos=args.algo, envs=args.env, seeds=args.seeds)
     for message in planned.left_out + planned.duplicates:
         _warn(message)
@@ -104,7 +104,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     from suite.checks import plan
     from suite.forecast import forecast, render
 
-    preset = load_preset(args.preset)
+    preset = with_overrides(load_preset(args.preset), args.set)
     planned = plan(preset, algos=args.algo, envs=args.env, seeds=args.seeds)
     for message in planned.left_out + planned.duplicates:
         _warn(message)
@@ -190,6 +190,10 @@ def build_parser() -> argparse.ArgumentParser:
         command.add_argument("--seeds", type=_positive_int,
                              help="only the first N of the preset's seeds (at most as many as it has)")
         command.add_argument("--results", default="results", help="results store folder (default: results)")
+        command.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                             help="override a budget field, learner kwarg or env kwarg of every experiment (a TOML "
+                             "value: --set budget.steps_per_iter=5000 --set learner_kwargs.learning_rate=1e-3), or "
+                             "learner=NAME; checked like the preset; repeatable")
         command.add_argument("--executor", type=_executor,
                              help="serial (in this process), process (one process per run) or ray (one Ray task per "
                              "run); default: the preset's `executor` (serial where it names none)")

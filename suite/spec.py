@@ -355,6 +355,46 @@ def load_preset(name_or_path: str, _including: tuple[str, ...] = ()) -> Preset:
     )
 
 
+_OVERRIDABLE = ("budget", "learner_kwargs", "env_kwargs")
+
+
+def _override_value(text: str) -> Any:
+    """A TOML value (`5000`, `1e-3`, `[64, 64]`, `"MlpPolicy"`, `true`); anything else is taken as a plain string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def with_overrides(preset: Preset, sets: Sequence[str]) -> Preset:
+    """The preset with `--set section.key=value` applied to every experiment (sections: budget, learner_kwargs,
+    env_kwargs; `learner=NAME` too), checked again like the preset itself; a changed spec is a new run, as always."""
+    changes: list[tuple[str, str | None, Any]] = []
+    problems = []
+    for item in sets:
+        name, sep, text = item.partition("=")
+        section, dot, key = name.strip().partition(".")
+        if not sep or (section != "learner" and (section not in _OVERRIDABLE or not dot or not key)):
+            hint = did_you_mean(section, [*_OVERRIDABLE, "learner"])
+            problems.append(f"--set `{item}`: expected SECTION.KEY=VALUE with SECTION one of {', '.join(_OVERRIDABLE)} "
+                            f"(or learner=NAME).{hint}")
+            continue
+        changes.append((section, key or None, _override_value(text.strip())))
+    if problems:
+        raise SpecError("\n".join(problems))
+    experiments = []
+    for i, exp in enumerate(preset.experiments):
+        exp = {**exp}
+        for section, key, value in changes:
+            if key is None:
+                exp[section] = value
+            else:
+                exp[section] = {**exp.get(section, {}), key: value}
+        _check_experiment(exp, f"preset `{preset.name}` with --set {' '.join(sets)}, [[experiment]] {i + 1}")
+        experiments.append(exp)
+    return Preset(preset.name, preset.description, preset.seeds, tuple(experiments), preset.origins, preset.executor)
+
+
 def _executor(name: str, source: str) -> str:
     """The preset's default executor, one of suite.executors.EXECUTORS."""
     from suite.executors import EXECUTORS  # executors imports this module

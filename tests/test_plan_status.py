@@ -73,3 +73,26 @@ def test_status_counts_done_failed_and_stale_runs_with_each_failure_reason(tmp_p
 def test_status_of_a_missing_store_is_an_error(tmp_path, capsys):
     assert main(["status", str(tmp_path / "nope")]) == 2
     assert "icrl-bench: error: results store" in capsys.readouterr().err
+
+
+def test_set_overrides_budget_and_learner_options_as_new_runs_checked_like_the_preset(tmp_path, finished, capsys):
+    from suite.spec import with_overrides
+
+    preset = load_preset(str(_tiny(tmp_path, 1)))
+    changed = with_overrides(preset, ["budget.iterations=2", "env_kwargs.gamma=0.9"])
+    old, new = plan(preset).specs, plan(changed).specs
+    assert [s.budget.iterations for s in new] == [2, 2] and all(s.env_kwargs == {"gamma": 0.9} for s in new)
+    assert not {s.run_id for s in old} & {s.run_id for s in new}  # a changed spec is a new run
+
+    assert main(["run", "tabular", "--set", "budget.iterations=2", "--seeds", "1", "--algo", "lagrangian", "--results",
+                 str(tmp_path / "r"), "--quiet"]) == 0
+    assert all(len(run.records()) == 2 for run in ResultsStore(tmp_path / "r").runs())
+    capsys.readouterr()
+    assert main(["plan", str(tmp_path / "tiny.toml"), "--set", "bugdet.x=1", "--results", str(finished)]) == 2
+    assert "--set `bugdet.x=1`: expected SECTION.KEY=VALUE with SECTION one of budget, learner_kwargs, env_kwargs " \
+           "(or learner=NAME). Did you mean `budget`?" in capsys.readouterr().err
+    assert main(["plan", "linear", "--set", "learner_kwargs.learnin_rate=1e-3", "--results", str(finished)]) == 2
+    assert "learner `PPO` has no option `learnin_rate` (in learner_kwargs). Did you mean `learning_rate`?" in \
+        capsys.readouterr().err
+    assert main(["plan", str(tmp_path / "tiny.toml"), "--set", "budget.iteration=2", "--results", str(finished)]) == 2
+    assert "budget: unknown key `iteration`. Did you mean `iterations`?" in capsys.readouterr().err
