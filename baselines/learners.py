@@ -172,9 +172,11 @@ def _check_options(cls: type[BaseAlgorithm], kwargs: dict[str, Any]) -> None:
             hint = difflib.get_close_matches(key, valid, n=1)
             raise RegistryError(f"learner `{cls.__name__}` has no option `{key}` (in learner_kwargs)."
                                 f"{f' Did you mean `{hint[0]}`?' if hint else ''} Valid: {', '.join(valid)}.")
-    if kwargs.get("tensorboard_log") and importlib.util.find_spec("tensorboard") is None:
-        raise ValueError("learner_kwargs `tensorboard_log` needs the tensorboard package, which is not installed: "
-                         "`pip install tensorboard`, or drop `tensorboard_log`")
+    if "tensorboard_log" in kwargs:
+        raise ValueError("learner_kwargs `tensorboard_log` would log every run into one folder and make logging part of "
+                         "the run id: drop it and run with `icrl-bench run ... --learner-logs tensorboard` (each run "
+                         "logs into its own folder in the store, with lambda, rho, the training violation and the "
+                         "surrogate beside the learner's scalars)")
     gamma = kwargs.get("gamma", 0.0)
     if isinstance(gamma, bool) or not isinstance(gamma, int | float) or not 0.0 <= gamma < 1.0:
         raise ValueError(f"learner_kwargs `gamma` = {gamma!r} is out of range: the discount must lie in [0, 1)")

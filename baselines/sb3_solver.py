@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -48,6 +49,7 @@ class AccountingWrapper(gym.Wrapper):
         self.shape_reward = shape_reward
         self.lam, self.rho = 0.0, 0.0
         self.steps, self.violation, self.violation_steps = 0, 0.0, 0
+        self.window = [0, 0.0, 0.0]  # steps, sum of r, sum of the surrogate since the learner log last took them
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -55,16 +57,25 @@ class AccountingWrapper(gym.Wrapper):
         self.steps += 1
         self.violation += cost
         self.violation_steps += cost > 0
-        if self.shape_reward:
-            reward = surrogate(float(reward), cost, self.lam, self.rho)
-        return obs, reward, terminated, truncated, info
+        shaped = surrogate(float(reward), cost, self.lam, self.rho)
+        self.window[0] += 1
+        self.window[1] += float(reward)
+        self.window[2] += shaped
+        return obs, shaped if self.shape_reward else reward, terminated, truncated, info
+
+    def take_window(self) -> tuple[float, float]:
+        """Mean task reward and mean surrogate of the training steps since the last call (NaN when there were none)."""
+        n, r, s = self.window
+        self.window = [0, 0.0, 0.0]
+        return (r / n, s / n) if n else (float("nan"), float("nan"))
 
     def counters(self) -> dict[str, Any]:
         return {"steps": self.steps, "violation": self.violation, "violation_steps": self.violation_steps}
 
 
 class _CurveCallback(BaseCallback):
-    """Logs a learning-curve row every `eval_every` training steps."""
+    """Logs a learning-curve row every `eval_every` training steps and, where the run keeps a learner log, the
+    multipliers, the training violation and the surrogate beside the learner's own scalars after each rollout."""
 
     def __init__(self, solver: SB3Solver) -> None:
         super().__init__()
@@ -75,6 +86,15 @@ class _CurveCallback(BaseCallback):
         if s.eval_every and s.acc.steps % s.eval_every == 0:
             s.log_curve()
         return True
+
+    def _on_rollout_end(self) -> None:
+        s = self.solver
+        if s.ctx.learner_logs:
+            reward, shaped = s.acc.take_window()
+            for key, value in (("lambda", s.lam), ("rho", s.rho), ("train_violation", s.acc.violation),
+                               ("train_violation_steps", s.acc.violation_steps), ("reward_mean", reward),
+                               ("surrogate_mean", shaped)):
+                self.logger.record(f"icrl/{key}", value)
 
 
 class SB3Solver:
@@ -117,6 +137,8 @@ class SB3Solver:
         self.model: BaseAlgorithm = self.cls(self.opts.policy, self.venv, seed=spec.seed, device="cpu", verbose=0, **kwargs)
         if not self.off_policy:
             _check_rollout(self.model, spec)
+        if ctx.learner_logs and ctx.log_dir is not None:  # the run's own folder: one log per run (per attempt)
+            self.model.set_logger(configure(str(ctx.log_dir), list(ctx.learner_logs)))
         self.eval_episodes, self.eval_every = spec.budget.eval_episodes, spec.budget.eval_every
         self.k, self.target_steps, self.pretrained = 0, 0, not safety_layer
         self.lam, self.rho = 0.0, 0.0
@@ -157,7 +179,8 @@ class SB3Solver:
         if todo > 0:
             self.venv.seed(self.seed * 100_003 + self.k)
             self.model._last_obs = None
-            self.model.learn(todo, callback=self._callback, reset_num_timesteps=False, log_interval=None)
+            self.model.learn(todo, callback=self._callback, reset_num_timesteps=False,
+                             log_interval=1 if self.ctx.learner_logs else None)
         self.k += 1
 
     def _pretrain_safety_layer(self) -> None:

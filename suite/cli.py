@@ -4,6 +4,7 @@ reports, export tables."""
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import sys
 from collections.abc import Sequence
@@ -70,7 +71,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(f"{preset.name}: {len(specs)} runs -> {store.root}/{preset.name}", file=sys.stderr)
     imports = [m for m in args.imports if m not in ALGORITHMS.import_errors]
     summary = run_benchmark(specs, store, quiet=args.quiet, executor=executor, workers=args.workers,
-                            ray_address=args.ray_address, run_timeout=args.run_timeout, imports=imports)
+                            ray_address=args.ray_address, run_timeout=args.run_timeout, imports=imports,
+                            learner_logs=args.learner_logs)
     print(f"done {summary.done}, skipped (already done) {summary.skipped}, locked by another process {summary.locked}, "
           f"interrupted {summary.interrupted}, not started {summary.not_started}, failed {len(summary.failed)}, "
           f"unreadable {len(summary.unreadable)}", file=sys.stderr)
@@ -167,6 +169,17 @@ def _positive_seconds(text: str) -> float:
     return value
 
 
+LEARNER_LOGS = ("csv", "tensorboard", "json", "log")
+
+
+def _learner_log(name: str) -> str:
+    if name not in LEARNER_LOGS:
+        raise argparse.ArgumentTypeError(str(unknown("learner log format", name, LEARNER_LOGS)))
+    if name == "tensorboard" and importlib.util.find_spec("tensorboard") is None:
+        raise argparse.ArgumentTypeError("tensorboard is not installed: pip install tensorboard, or log as csv")
+    return name
+
+
 def _executor(name: str) -> str:
     if name not in EXECUTORS:
         raise argparse.ArgumentTypeError(str(unknown("executor", name, EXECUTORS)))
@@ -204,6 +217,10 @@ def build_parser() -> argparse.ArgumentParser:
                      "the results folder must be on a filesystem every node mounts")
     run.add_argument("--run-timeout", type=_positive_seconds, metavar="SECONDS",
                      help="a run that takes longer (in one attempt) is recorded as failed")
+    run.add_argument("--learner-logs", type=_learner_log, action="append", default=[], metavar="FORMAT",
+                     help="have each deep learner log into its run's folder (learner-logs/attempt-N): csv, "
+                     "tensorboard (needs tensorboard), json or log, with lambda, rho, the training violation and the "
+                     "surrogate under icrl/; changes no run id; repeatable")
     run.add_argument("--quiet", action="store_true",
                      help="no progress display (it is off anyway when stderr is not a terminal)")
     run.set_defaults(func=_cmd_run)

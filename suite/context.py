@@ -23,3 +23,7 @@ class RunContext:
     progress: Callable[[dict[str, Any]], None] = lambda info: None
     should_stop: Callable[[], bool] = lambda: False
     extras: dict[str, Any] = field(default_factory=dict)
+    learner_logs: tuple[str, ...] = ()
+    """Formats of the inner learner's own log (SB3's: csv, tensorboard, json, log), written under `log_dir`; asked for
+    on the command line and so not part of the spec: switching it on changes no run id and nothing the run computes."""
+    log_dir: Path | None = None

@@ -175,8 +175,8 @@ class SerialExecutor:
 
     slots = 1
 
-    def __init__(self, run_timeout: float | None = None) -> None:
-        self.run_timeout = run_timeout
+    def __init__(self, run_timeout: float | None = None, learner_logs: Sequence[str] = ()) -> None:
+        self.run_timeout, self.learner_logs = run_timeout, tuple(learner_logs)
 
     def run(self, specs: Sequence[RunSpec], store: ResultsStore, started: Started, progress: Progress,
             finished: Finished, stop: StopFlag) -> None:
@@ -185,7 +185,7 @@ class SerialExecutor:
                 return
             started(spec)
             outcome = execute(spec, store, progress=lambda info, s=spec: progress(s, info), timeout=self.run_timeout,
-                              should_stop=stop.is_set)
+                              should_stop=stop.is_set, learner_logs=self.learner_logs)
             finished(spec, outcome)
 
 
@@ -206,7 +206,8 @@ def _die_with_command(lifeline: Any) -> None:
 
 
 def _process_main(spec_dict: dict[str, Any], root: str, modules: list[str], paths: list[str], timeout: float | None,
-                  stop_path: str, conn: Any, lifeline: Any, core: int | None = None) -> None:
+                  stop_path: str, conn: Any, lifeline: Any, core: int | None = None,
+                  learner_logs: tuple[str, ...] = ()) -> None:
     """The body of one worker process: on its own core where given, run one spec, stream progress, send the outcome."""
     import signal
 
@@ -230,7 +231,8 @@ def _process_main(spec_dict: dict[str, Any], root: str, modules: list[str], path
 
     try:
         _prepare_worker(modules, paths)
-        outcome = execute(spec, store, progress=send_progress, timeout=timeout, should_stop=StopFlag(Path(stop_path)).is_set)
+        outcome = execute(spec, store, progress=send_progress, timeout=timeout, should_stop=StopFlag(Path(stop_path)).is_set,
+                          learner_logs=learner_logs)
     except Terminated:  # execute() has recorded it interrupted
         outcome = "interrupted"
     except Exception as exc:  # the worker itself failed (an import, say): record it like a run failure
@@ -258,9 +260,10 @@ class ProcessExecutor:
     """One fresh process per run, `workers` at once, each with one BLAS/torch thread and, where there are as many cores
     as workers, a core of its own (SBX's XLA otherwise keeps 1.6 cores busy per run, and two runs compete)."""
 
-    def __init__(self, workers: int | None = None, run_timeout: float | None = None, imports: Sequence[str] = ()) -> None:
+    def __init__(self, workers: int | None = None, run_timeout: float | None = None, imports: Sequence[str] = (),
+                 learner_logs: Sequence[str] = ()) -> None:
         self.slots = max(1, workers or os.cpu_count() or 1)
-        self.run_timeout, self.imports = run_timeout, list(imports)
+        self.run_timeout, self.imports, self.learner_logs = run_timeout, list(imports), tuple(learner_logs)
 
     def _context(self, specs: Sequence[RunSpec]) -> Any:
         ctx = mp.get_context("forkserver")
@@ -287,7 +290,7 @@ class ProcessExecutor:
                     life_r, life_w = ctx.Pipe(duplex=False)
                     process = ctx.Process(target=_process_main, name=f"icrl-run-{spec.run_id}", daemon=True,
                                           args=(spec.to_dict(), str(store.root), modules, paths, self.run_timeout,
-                                                str(stop.path), send, life_r, core))
+                                                str(stop.path), send, life_r, core, self.learner_logs))
                     process.start()
                     send.close()
                     life_r.close()
@@ -372,7 +375,7 @@ class _Events:
 
 
 def _ray_task(spec_dict: dict[str, Any], root: str, modules: list[str], paths: list[str], timeout: float | None,
-              stop_path: str, events: Any) -> str:
+              stop_path: str, events: Any, learner_logs: tuple[str, ...] = ()) -> str:
     """The body of one Ray task (see `_process_main`): a rerun after a lost node resumes from the run's checkpoint."""
     _prepare_worker(modules, paths)
     stop = StopFlag(Path(stop_path))
@@ -389,10 +392,11 @@ def _ray_task(spec_dict: dict[str, Any], root: str, modules: list[str], paths: l
             events.put.remote(("progress", spec.run_id, info))
 
     store, deadline = ResultsStore(root), time.monotonic() + KILL_GRACE_S
-    outcome = execute(spec, store, progress=send_progress, timeout=timeout, should_stop=stop.is_set)
+    outcome = execute(spec, store, progress=send_progress, timeout=timeout, should_stop=stop.is_set, learner_logs=learner_logs)
     while outcome == "locked" and time.monotonic() < deadline:  # a rerun: the lost attempt's process may still be exiting
         time.sleep(0.5)
-        outcome = execute(spec, store, progress=send_progress, timeout=timeout, should_stop=stop.is_set)
+        outcome = execute(spec, store, progress=send_progress, timeout=timeout, should_stop=stop.is_set,
+                          learner_logs=learner_logs)
     return outcome
 
 
@@ -411,10 +415,10 @@ class RayExecutor:
     """
 
     def __init__(self, address: str | None = None, workers: int | None = None, run_timeout: float | None = None,
-                 imports: Sequence[str] = ()) -> None:
+                 imports: Sequence[str] = (), learner_logs: Sequence[str] = ()) -> None:
         self.address, self.workers = address, workers
         self.slots = max(1, workers or os.cpu_count() or 1)
-        self.run_timeout, self.imports = run_timeout, list(imports)
+        self.run_timeout, self.imports, self.learner_logs = run_timeout, list(imports), tuple(learner_logs)
 
     def run(self, specs: Sequence[RunSpec], store: ResultsStore, started: Started, progress: Progress,
             finished: Finished, stop: StopFlag) -> None:
@@ -445,7 +449,8 @@ class RayExecutor:
         task = ray.remote(max_retries=RAY_RETRIES, retry_exceptions=False)(_ray_task)
         modules, paths = worker_modules(specs, self.imports), [p for p in sys.path if p]
         refs = {task.options(**ray_resources(spec)).remote(spec.to_dict(), str(store.root), modules, paths,
-                                                           self.run_timeout, str(stop.path), events): spec
+                                                           self.run_timeout, str(stop.path), events,
+                                                           self.learner_logs): spec
                 for spec in longest_first(specs)}
         by_id = {spec.run_id: spec for spec in specs}
         t0: dict[str, float] = {}
@@ -508,16 +513,16 @@ class RayExecutor:
 
 
 def make_executor(name: str, workers: int | None = None, ray_address: str | None = None, run_timeout: float | None = None,
-                  imports: Sequence[str] = ()) -> Executor:
+                  imports: Sequence[str] = (), learner_logs: Sequence[str] = ()) -> Executor:
     """The executor called `name` (serial | process | ray)."""
     if name == "serial":
-        return SerialExecutor(run_timeout)
+        return SerialExecutor(run_timeout, learner_logs)
     if name == "process":
-        return ProcessExecutor(workers, run_timeout, imports)
+        return ProcessExecutor(workers, run_timeout, imports, learner_logs)
     if name == "ray":
         try:
             import ray  # noqa: F401
         except ImportError as exc:
             raise ValueError("the ray executor needs Ray: pip install 'icrl-bench[ray]'") from exc
-        return RayExecutor(ray_address, workers, run_timeout, imports)
+        return RayExecutor(ray_address, workers, run_timeout, imports, learner_logs)
     raise unknown("executor", name, EXECUTORS)

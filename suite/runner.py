@@ -83,11 +83,13 @@ def execute(
     progress: Callable[[dict[str, Any]], None] | None = None,
     timeout: float | None = None,
     should_stop: Callable[[], bool] | None = None,
+    learner_logs: Sequence[str] = (),
 ) -> str:
     """Run `spec` to completion unless it is done or locked; returns done | skipped | locked | failed | interrupted.
 
     `timeout` (seconds) fails the run when exceeded; `should_stop()` is asked after every outer iteration
     (once its record is written) and, when true, the run stops there as `interrupted`, to resume later.
+    `learner_logs` (formats) has the inner learner log into the run's folder, `learner-logs/attempt-N`.
     """
     run = store.run(spec)
     with run.lock() as acquired:
@@ -96,11 +98,12 @@ def execute(
         previous = run.status()
         if previous["status"] == "done":
             return "skipped"
-        return _execute_locked(spec, run, previous, progress or (lambda info: None), timeout, should_stop or (lambda: False))
+        return _execute_locked(spec, run, previous, progress or (lambda info: None), timeout, should_stop or (lambda: False),
+                               tuple(learner_logs))
 
 
 def _execute_locked(spec: RunSpec, run: RunDir, previous: dict[str, Any], progress: Callable[[dict[str, Any]], None],
-                    timeout: float | None, should_stop: Callable[[], bool]) -> str:
+                    timeout: float | None, should_stop: Callable[[], bool], learner_logs: tuple[str, ...]) -> str:
     run.write_spec(spec)
     rows = _Rows(records=run.records(), old_curve=run.curve())
     status: dict[str, Any] = {"status": "running", "started": _now(), "attempts": previous.get("attempts", 0) + 1,
@@ -115,8 +118,9 @@ def _execute_locked(spec: RunSpec, run: RunDir, previous: dict[str, Any], progre
     try:
         with _deadline(timeout):
             algorithm = ALGORITHMS.make(spec.algo, **spec.params)
+            log_dir = run.path / "learner-logs" / f"attempt-{status['attempts']}" if learner_logs else None
             ctx = RunContext(spec=spec, checkpoint_dir=run.checkpoint_dir, log_curve=log_curve, progress=progress,
-                             should_stop=should_stop)
+                             should_stop=should_stop, learner_logs=learner_logs, log_dir=log_dir)
             iterations = algorithm.run(ctx)
             try:
                 for record in iterations:
@@ -323,6 +327,7 @@ def run_benchmark(
     ray_address: str | None = None,
     run_timeout: float | None = None,
     imports: Sequence[str] = (),
+    learner_logs: Sequence[str] = (),
 ) -> Summary:
     """Execute every spec that the store does not hold as done, with `executor` (serial | process | ray).
 
@@ -344,7 +349,8 @@ def run_benchmark(
             summary.skipped += 1
         else:
             pending.append(spec)
-    runner = make_executor(executor, workers=workers, ray_address=ray_address, run_timeout=run_timeout, imports=imports)
+    runner = make_executor(executor, workers=workers, ray_address=ray_address, run_timeout=run_timeout, imports=imports,
+                           learner_logs=learner_logs)
     display = Display(len(pending), summary.skipped, runner.slots, quiet=quiet)
     stop = StopFlag.create(store.root)
     outcomes: dict[str, str] = {}

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import re
 import sys
 import textwrap
@@ -360,15 +359,14 @@ DEEP_MISTAKES = [
      "learner_kwargs `safety_signal` = 'constrant': icrl/LinearSystem-v0's step() info has no `constrant`. Did you mean "
      "`constraint`? Its numeric entries: "),
     (LINEAR.format(learner="TD3", steps=100) + 'learner_kwargs = { tensorboard_log = "tb" }\n', 'name = "lagrangian"',
-     "learner_kwargs `tensorboard_log` needs the tensorboard package, which is not installed"),
+     "learner_kwargs `tensorboard_log` would log every run into one folder and make logging part of the run id: drop "
+     "it and run with `icrl-bench run ... --learner-logs tensorboard`"),
 ]
 
 
 @pytest.mark.parametrize(("experiment", "algo", "message"), DEEP_MISTAKES, ids=[m[:40] for *_, m in DEEP_MISTAKES])
 def test_deep_learner_budget_and_safety_mistakes_are_refused_before_training(tmp_path, finished, capsys, experiment, algo,
                                                                              message):
-    if "tensorboard" in message and importlib.util.find_spec("tensorboard") is not None:
-        pytest.skip("tensorboard is installed here")
     body = f"seeds = 1\n[[experiment]]\n{experiment}[[experiment.algo]]\n{algo}\n"
     assert message in _refused(finished, ["run", str(_preset(tmp_path, body))], capsys)
 
