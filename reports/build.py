@@ -30,6 +30,7 @@ from reports.render import BenchmarkSection, EnvSection, Report, Table, html_pag
 from reports.selection import STALE, mark_stale, preset_selection
 from reports.smoke import smoke_run_ids
 from reports.stats import POI_REPS, REPS, SEED
+from suite.errors import SpecError
 from suite.store import ResultsStore, atomic_write
 from suite.tables import iterations_frame, runs_frame
 
@@ -183,7 +184,7 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, a
     if runs.empty:
         left = f" ({len(unreadable)} unreadable: {unreadable[0][1]})" if unreadable else ""
         current = " among the preset's current runs (--all-runs shows the others)" if only is not None else ""
-        raise ValueError(f"no readable runs in {store.root}" + (f" for benchmark `{name}`" if name else "") + current + left)
+        raise SpecError(f"no readable runs in {store.root}" + (f" for benchmark `{name}`" if name else "") + current + left)
     iters = iterations_frame(store, name, only)
     if selection and all_runs:
         runs, iters = mark_stale(runs, selection.run_ids), mark_stale(iters, selection.run_ids)

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import pandas as pd
 
+from suite.errors import SpecError
 from suite.registry import ALGORITHMS
 from suite.spec import load_preset, preset_names
 
@@ -31,7 +32,7 @@ def preset_selection(name: str) -> Selection | None:
     try:
         specs = preset.expand(resolve=ALGORITHMS.resolve)
     except (KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"preset `{name}` cannot be expanded to tell its runs from the store's others ({exc}); pass the "
+        raise SpecError(f"preset `{name}` cannot be expanded to tell its runs from the store's others ({exc}); pass the "
                          f"`--import MODULE` that registers its algorithms, as for `icrl-bench run`") from exc
     return Selection(preset.name, frozenset(s.run_id for s in specs))
 

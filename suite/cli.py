@@ -7,10 +7,11 @@ import argparse
 import importlib.util
 import os
 import sys
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
 
-from suite.errors import SpecError, unknown
+from suite.errors import SpecError, SuiteError, unknown
 from suite.executors import EXECUTORS
 from suite.registry import ALGORITHMS
 from suite.spec import load_preset, preset_names, with_overrides
@@ -293,9 +294,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:  # outside a benchmark's own handling (loading, reporting): no traceback
         print("icrl-bench: interrupted", file=sys.stderr)
         return 130
-    except (KeyError, TypeError, ValueError) as exc:
+    except SuiteError as exc:  # a mistake in a preset, the command line or a store: one line per mistake
         _error(exc)
         return 2
+    except Exception as exc:  # a bug, in the suite or in a plugin: keep the traceback, and say it is no user mistake
+        traceback.print_exc()
+        print(f"icrl-bench: internal error: {type(exc).__name__}: {exc}\nicrl-bench: this is a bug (of icrl-bench, or of "
+              f"a module given to --import), not a mistake in the preset or command; the traceback is above",
+              file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

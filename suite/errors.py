@@ -6,18 +6,23 @@ import difflib
 from collections.abc import Iterable
 
 
-class RegistryError(KeyError):
+class SuiteError(Exception):
+    """A mistake of the user's (a preset, a command line, a store), worded to be fixed from its message: the CLI shows
+    it as one line and exits 2. Any other exception is a bug (of the suite or of a plugin) and keeps its traceback."""
+
+
+class RegistryError(SuiteError, KeyError):
     """An unknown name: algorithm, parameter, preset, learner, env or executor (the message lists the valid ones)."""
 
     def __str__(self) -> str:
         return str(self.args[0])
 
 
-class SpecError(ValueError):
+class SpecError(SuiteError, ValueError):
     """A mistake in a preset or on the command line, found before anything runs; one line per mistake."""
 
 
-class ParameterError(ValueError):
+class ParameterError(SuiteError, ValueError):
     """A parameter value out of its allowed range; factories raise it so that a preset is rejected before training."""
 
 

@@ -98,3 +98,15 @@ def test_export_of_a_benchmark_the_store_lacks_is_an_error(finished, tmp_path, c
     assert main(["export", str(finished), "--table", "runs", "--out", str(tmp_path / "x.csv"), "--benchmark", "tinny"]) == 2
     assert "no benchmark `tinny`. Did you mean `tiny`? In " in capsys.readouterr().err
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_a_bug_keeps_its_traceback_and_is_not_reported_as_a_user_mistake(tmp_path, monkeypatch, capsys):
+    def broken_plan(*args, **kwargs):
+        return {}["a bug's KeyError"]
+
+    monkeypatch.setattr("suite.checks.plan", broken_plan)
+    assert main(["run", "tabular", "--results", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback (most recent call last)" in err and "in broken_plan" in err
+    assert "icrl-bench: internal error: KeyError: \"a bug's KeyError\"" in err and "this is a bug" in err
+    assert "icrl-bench: error:" not in err
