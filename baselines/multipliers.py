@@ -1,17 +1,49 @@
-"""The multiplier state of Algorithm 1: the surrogate reward and the dual / penalty updates."""
+"""The multiplier rules of Algorithm 1: the surrogate reward, the interface every rule meets, and the dual / penalty
+rule of AL-RL and its special cases."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, replace
+from typing import Any, Protocol
 
 import numpy as np
 
+from baselines.solver import Evaluation
 from suite.errors import check_range
 
 
 def surrogate(reward: np.ndarray | float, cost: np.ndarray | float, lam: float, rho: float) -> np.ndarray | float:
     """Eq. 8: r + lam * Relu(g) - (rho / 2) * Relu(g)^2, with `cost` = Relu(g); floats or broadcasting arrays."""
     return reward + lam * cost - 0.5 * rho * cost * cost
+
+
+class MultiplierRule(Protocol):
+    """How a multiplier method weighs the violation, in the spirit of SB3's callbacks: the surrogate's weights for the
+    next policy, a new rule from the full evaluation of the last one, and whatever it keeps between iterations as
+    plain JSON data, so that a resumed run continues exactly (any rule, with any state of its own)."""
+
+    @property
+    def lam(self) -> float:
+        """The multiplier (<= 0) of Relu(g) in the surrogate r + lam*Relu(g) - rho/2*Relu(g)^2."""
+        ...
+
+    @property
+    def rho(self) -> float:
+        """The quadratic penalty (>= 0)."""
+        ...
+
+    def updated(self, evaluation: Evaluation) -> MultiplierRule:
+        """The rule for the next outer iteration, given pi_k's return, violation and discounted violation."""
+        ...
+
+    def state(self) -> dict[str, Any]:
+        """What a checkpoint keeps (plain JSON data)."""
+        ...
+
+    def with_state(self, state: Mapping[str, Any]) -> MultiplierRule:
+        """This rule at a checkpoint's `state` (the inverse of `state`)."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -38,7 +70,13 @@ class Multipliers:
         """The surrogate reward for task reward `reward` and violation `cost` = Relu(g) (arrays broadcast)."""
         return surrogate(reward, cost, self.lam, self.rho)
 
-    def step(self, discounted_violation: float) -> Multipliers:
-        """The multipliers for the next outer iteration, given E[sum_t gamma^t Relu(g)] of the new policy."""
-        lam = min(0.0, self.lam - self.lr * discounted_violation) if self.dual_update else self.lam
+    def updated(self, evaluation: Evaluation) -> Multipliers:
+        """The multipliers for the next outer iteration, from E[sum_t gamma^t Relu(g)] of the new policy."""
+        lam = min(0.0, self.lam - self.lr * evaluation.discounted_violation) if self.dual_update else self.lam
         return replace(self, lam=lam, rho=self.c_rho * self.rho)
+
+    def state(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def with_state(self, state: Mapping[str, Any]) -> Multipliers:
+        return replace(self, **state)

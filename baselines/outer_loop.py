@@ -7,13 +7,13 @@ import math
 import shutil
 import time
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
 
 import envs  # noqa: F401  (registers the icrl/ ids)
-from baselines.multipliers import Multipliers
+from baselines.multipliers import MultiplierRule
 from baselines.solver import InnerSolver, make_solver
 from envs.targets import Target, target_of
 from suite.context import RunContext
@@ -22,12 +22,13 @@ from suite.records import IterationRecord
 
 @dataclass
 class MultiplierMethod:
-    """Train pi_k on the surrogate, update lam from pi_k's discounted violation, grow rho; K times.
+    """Train pi_k on the surrogate of `multipliers`, update the rule from pi_k's evaluation; K times.
 
-    `safety_layer=True` puts the env's safety layer between policy and env (the shield or projection).
+    `multipliers` is any MultiplierRule (AL-RL's Multipliers, PID-Lagrangian's, an out-of-tree one); a resumed run
+    restores it with its own `with_state`. `safety_layer=True` puts the env's safety layer between policy and env.
     """
 
-    multipliers: Multipliers
+    multipliers: MultiplierRule
     safety_layer: bool = False
 
     def run(self, ctx: RunContext) -> Iterator[IterationRecord]:
@@ -45,12 +46,12 @@ class MultiplierMethod:
             env.close()
 
 
-def _outer_loop(ctx: RunContext, solver: InnerSolver, m: Multipliers, target: Target | None) -> Iterator[IterationRecord]:
+def _outer_loop(ctx: RunContext, solver: InnerSolver, m: MultiplierRule, target: Target | None) -> Iterator[IterationRecord]:
     budget, k0, wall = ctx.spec.budget, 0, 0.0
     latest = _latest_checkpoint(ctx.checkpoint_dir)
     if latest is not None:
         state = json.loads((latest / "outer.json").read_text())
-        m, k0, wall = Multipliers(**state["multipliers"]), state["k"] + 1, state["wall_s"]
+        m, k0, wall = m.with_state(state["multipliers"]), state["k"] + 1, state["wall_s"]
         solver.load(latest)
     for k in range(k0, budget.iterations):
         t0 = time.perf_counter()
@@ -70,9 +71,9 @@ def _outer_loop(ctx: RunContext, solver: InnerSolver, m: Multipliers, target: Ta
         )
         ctx.progress({"k": k, "lam": m.lam, "rho": m.rho, "eval_return": ev.ret, "eval_violation": ev.violation,
                       "env_steps": solver.env_steps})
-        m = m.step(ev.discounted_violation)
+        m = m.updated(ev)
         yield record
-        _checkpoint(ctx.checkpoint_dir, solver, {"k": k, "wall_s": wall, "multipliers": asdict(m)})
+        _checkpoint(ctx.checkpoint_dir, solver, {"k": k, "wall_s": wall, "multipliers": m.state()})
         if ctx.should_stop():
             return
 
