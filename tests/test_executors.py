@@ -248,16 +248,22 @@ def test_sigkill_then_rerun_loses_nothing_and_recomputes_no_finished_run(tmp_pat
     assert _records(store, "kill") == _records(reference, "kill")
 
 
+def _started(command: list[str], store: ResultsStore, benchmark: str, env: dict[str, str] | None = None,
+             records: int = 3) -> subprocess.Popen:
+    """The command, started, once some run of `benchmark` has written `records` records."""
+    proc = subprocess.Popen(command, env=env or _env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while not any(len(r.records()) >= records for r in store.runs(benchmark)):
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.02)
+    return proc
+
+
 def test_sigint_stops_after_the_current_iteration_and_the_rerun_resumes(tmp_path: Path) -> None:
     preset = _preset(tmp_path, rows=4, cols=20, iterations=40, seeds=2, name="sigint")
     results = tmp_path / "results"
     store = ResultsStore(results)
-    proc = subprocess.Popen(_command(preset, results, "--executor", "process", "--workers", "2", "--quiet"),
-                            env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 30
-    while not any(len(r.records()) > 2 for r in store.runs("sigint")):
-        assert proc.poll() is None and time.monotonic() < deadline
-        time.sleep(0.02)
+    proc = _started(_command(preset, results, "--executor", "process", "--workers", "2", "--quiet"), store, "sigint")
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err
@@ -368,12 +374,7 @@ def test_sigterm_interrupts_at_once_says_so_and_the_rerun_resumes(tmp_path: Path
     preset = _preset(tmp_path, rows=4, cols=20, iterations=40, seeds=2, name="term")
     results = tmp_path / "results"
     store = ResultsStore(results)
-    proc = subprocess.Popen(_command(preset, results, "--executor", executor, "--workers", "2", "--quiet"),
-                            env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 30
-    while not any(len(r.records()) > 2 for r in store.runs("term")):
-        assert proc.poll() is None and time.monotonic() < deadline
-        time.sleep(0.02)
+    proc = _started(_command(preset, results, "--executor", executor, "--workers", "2", "--quiet"), store, "term")
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 143, err
@@ -420,11 +421,7 @@ def test_a_second_ctrl_c_under_the_process_executor_leaves_no_run_running(tmp_pa
     env = {**_env(), "PYTHONPATH": os.pathsep.join([str(tmp_path), _env()["PYTHONPATH"]])}
     command = [*CLI, "--import", "slow_algorithm", "run", str(preset), "--results", str(results), "--executor", "process",
                "--workers", "2", "--quiet"]
-    proc = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 30
-    while not any(len(r.records()) >= 1 for r in store.runs("twice-c")):
-        assert proc.poll() is None and time.monotonic() < deadline
-        time.sleep(0.02)
+    proc = _started(command, store, "twice-c", env, records=1)
     proc.send_signal(signal.SIGINT)
     time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
