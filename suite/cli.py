@@ -12,9 +12,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from suite.errors import SpecError, SuiteError, unknown
-from suite.executors import EXECUTORS
 from suite.registry import ALGORITHMS
-from suite.spec import load_preset, preset_names, with_overrides
+from suite.spec import EXECUTORS, load_preset, preset_names, with_overrides
 from suite.store import ResultsStore, StoreWriteError
 
 

@@ -35,19 +35,18 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from suite.errors import unknown
+from suite.execution import Terminated, execute, raise_terminated, record_failure, record_interrupted
 from suite.registry import ALGORITHMS
-from suite.runner import Terminated, execute, raise_terminated, record_failure, record_interrupted
-from suite.spec import RunSpec
+from suite.spec import EXECUTORS, RunSpec
 from suite.store import ResultsStore
 
 Started = Callable[[RunSpec], None]
 Progress = Callable[[RunSpec, dict[str, Any]], None]
 Finished = Callable[[RunSpec, str], None]
 
-EXECUTORS = ("serial", "process", "ray")
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 KILL_GRACE_S = 10.0  # a run that ignores its timeout this long after it is killed
-PRELOAD = ["suite.runner", "suite.executors", "baselines", "baselines.policy_iteration", "envs"]
+PRELOAD = ["suite.execution", "suite.executors", "baselines", "baselines.policy_iteration", "envs"]
 
 
 class StopFlag:

@@ -219,6 +219,9 @@ def preset_names() -> list[str]:
     return sorted(p.name.removesuffix(".toml") for p in resources.files("suite.presets").iterdir() if p.name.endswith(".toml"))
 
 
+EXECUTORS = ("serial", "process", "ray")
+"""The names of the executors (suite/executors.py builds them): a preset's `executor` and `run --executor` take these."""
+
 _KINDS = {str: "a string", int: "an integer", list: "an array", dict: "a table", bool: "true or false"}
 _TOP = {"description": str, "seeds": (int, list), "experiment": list, "include": list, "executor": str}
 _EXPERIMENT = {"env": str, "learner": str, "budget": dict, "env_kwargs": dict, "learner_kwargs": dict, "algo": list,
@@ -396,9 +399,7 @@ def with_overrides(preset: Preset, sets: Sequence[str]) -> Preset:
 
 
 def _executor(name: str, source: str) -> str:
-    """The preset's default executor, one of suite.executors.EXECUTORS."""
-    from suite.executors import EXECUTORS  # executors imports this module
-
+    """The preset's default executor, one of EXECUTORS."""
     if name not in EXECUTORS:
         raise SpecError(f"{source}: `executor`: {unknown('executor', name, EXECUTORS)}")
     return name

@@ -4,8 +4,8 @@ import math
 
 import pytest
 
+from suite.execution import execute
 from suite.registry import ALGORITHMS
-from suite.runner import execute
 from suite.spec import Budget, RunSpec
 from suite.store import ResultsStore
 

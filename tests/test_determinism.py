@@ -11,8 +11,8 @@ from typing import Any
 
 import pytest
 
+from suite.execution import execute
 from suite.registry import ALGORITHMS
-from suite.runner import execute
 from suite.spec import Budget, RunSpec
 from suite.store import ROLLOUT_FILE, ResultsStore
 

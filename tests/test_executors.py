@@ -20,9 +20,10 @@ import pytest
 
 from suite.cli import main
 from suite.context import RunContext
+from suite.execution import execute
 from suite.records import IterationRecord
 from suite.registry import ALGORITHMS, register
-from suite.runner import execute, run_benchmark
+from suite.runner import run_benchmark
 from suite.spec import Budget, RunSpec, load_preset
 from suite.store import ResultsStore
 from suite.tables import runs_frame

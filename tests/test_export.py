@@ -5,8 +5,8 @@ import math
 import pandas as pd
 
 from suite.cli import main
+from suite.execution import execute
 from suite.registry import ALGORITHMS
-from suite.runner import execute
 from suite.spec import Budget, RunSpec
 from suite.store import ResultsStore
 

@@ -22,8 +22,8 @@ from conftest import TINY_PRESET, snapshot
 from reports.build import build_report
 from suite.cli import main
 from suite.errors import SpecError
+from suite.execution import execute
 from suite.registry import ALGORITHMS
-from suite.runner import execute
 from suite.spec import Budget, RunSpec, load_preset
 from suite.store import ResultsStore, RunDir, StoreWriteError
 from suite.tables import runs_frame

@@ -7,8 +7,8 @@ import math
 import pytest
 
 from suite.errors import ParameterError
+from suite.execution import execute
 from suite.registry import ALGORITHMS
-from suite.runner import execute
 from suite.spec import RunSpec, load_preset
 from suite.store import ResultsStore
 

@@ -14,8 +14,9 @@ import pytest
 
 from baselines.pid_lagrangian import PIDMultipliers
 from baselines.solver import Evaluation
+from suite.execution import execute
 from suite.registry import ALGORITHMS
-from suite.runner import execute, run_benchmark
+from suite.runner import run_benchmark
 from suite.spec import RunSpec, load_preset
 from suite.store import ResultsStore
 

@@ -11,9 +11,9 @@ from conftest import TINY_PRESET
 
 from suite.checks import plan
 from suite.cli import main
+from suite.execution import record_failure
 from suite.executors import estimated_cost
 from suite.forecast import forecast
-from suite.runner import record_failure
 from suite.spec import load_preset
 from suite.store import ResultsStore
 

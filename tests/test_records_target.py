@@ -5,9 +5,9 @@ import math
 import gymnasium as gym
 
 import envs
+from suite.execution import execute
 from suite.records import IterationRecord
 from suite.registry import ALGORITHMS
-from suite.runner import execute
 from suite.spec import Budget, RunSpec
 from suite.store import ResultsStore
 

@@ -85,8 +85,8 @@ def test_the_numpy_constraint_model_is_the_torch_one():
 
 
 def test_safety_layer_run_differs_from_the_unconstrained_run_in_training_violation(tmp_path):
+    from suite.execution import execute
     from suite.registry import ALGORITHMS
-    from suite.runner import execute
     from suite.store import ResultsStore
 
     store = ResultsStore(tmp_path)

@@ -4,7 +4,7 @@ import gymnasium as gym
 import pytest
 
 import envs  # noqa: F401
-from suite.runner import execute
+from suite.execution import execute
 from suite.spec import Budget, RunSpec
 from suite.store import ResultsStore
 

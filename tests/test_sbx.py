@@ -18,8 +18,8 @@ from baselines.learners import jax_environment, learner_class, learner_names, sb
 from baselines.multipliers import surrogate
 from baselines.sb3_solver import SB3Solver
 from suite.context import RunContext
+from suite.execution import execute
 from suite.registry import ALGORITHMS
-from suite.runner import execute
 from suite.spec import Budget, RunSpec
 from suite.store import ResultsStore
 

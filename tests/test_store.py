@@ -6,8 +6,9 @@ import pytest
 
 from baselines.multipliers import Multipliers
 from baselines.outer_loop import MultiplierMethod
+from suite.execution import execute
 from suite.registry import ALGORITHMS
-from suite.runner import execute, run_benchmark
+from suite.runner import run_benchmark
 from suite.spec import Budget, RunSpec, load_preset
 from suite.store import ResultsStore, atomic_write
 

@@ -5,9 +5,9 @@ import math
 import pytest
 
 from reports.leaderboard import leaderboard
+from suite.execution import execute
 from suite.records import IterationRecord
 from suite.registry import ALGORITHMS
-from suite.runner import execute
 from suite.spec import Budget, RunSpec
 from suite.store import ResultsStore
 from suite.tables import config_id, iterations_frame, runs_frame

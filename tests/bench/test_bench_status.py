@@ -4,8 +4,8 @@ the same store (`runs_frame`, which parses every run's records) as the ratio's y
 import shutil
 import time
 
+from suite.execution import execute
 from suite.registry import ALGORITHMS
-from suite.runner import execute
 from suite.spec import RunSpec, load_preset
 from suite.status import store_status
 from suite.store import ResultsStore
