@@ -97,7 +97,8 @@ METHOD = [
                "(τ below 0, P above 0.5), contradicted when on the other side, \"contradicted (no difference)\" when "
                "every resample ties, inconclusive at N seeds (the fewest of the compared configurations) when it "
                "straddles the null; not applicable when the configurations are missing; no verdict from smoke runs or "
-               "from fewer than 2 seeds."),
+               "from fewer than 2 seeds. A convergence claim whose runs all are censored (none converged within K) is "
+               "\"inconclusive (every run censored at K)\": an equal K is a bound, not a measurement."),
     ("smoke run", "a preset experiment marked `smoke = true`: a budget-limited run that shows the suite works; its "
                   "env section is marked, listed last, and no claim is judged from it."),
     ("order", "within a benchmark, exact solvers first, then envs with a supported or contradicted claim, then the "

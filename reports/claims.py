@@ -13,6 +13,8 @@ Conventions (the report's METHOD repeats them):
   *contradicted* when it lies on the other side, or when every resample ties exactly (no difference at all: the
   claim says "better", the data say "equal"), *inconclusive at N seeds* when it straddles the null.
   *not applicable* when the benchmark lacks the configurations; *no verdict* from smoke runs or below 2 seeds.
+- a convergence claim on runs none of which converged within K is *inconclusive (every run censored at K)*: their
+  equal "K" is a bound, not a measurement, so it can neither support nor contradict "converges sooner".
 """
 
 from __future__ import annotations
@@ -134,6 +136,14 @@ def _withheld(groups: list[Group]) -> str | None:
     return f"no verdict ({fewest} seed{'s' * (fewest != 1)})" if fewest < MIN_SEEDS else None
 
 
+def _censored(groups: list[Group]) -> str | None:
+    """The verdict of a convergence claim when no run of these configurations converged within K, else None."""
+    if all(g.runs.convergence_iteration.isna().all() for g in groups):
+        k = ", ".join(sorted({f"{int(x)}" for g in groups for x in g.runs.budget_iterations}))
+        return f"inconclusive (every run censored at K = {k})"
+    return None
+
+
 def _undefined(groups: list[Group]) -> bool:
     """Whether convergence is undefined for these runs (an env that declares no target)."""
     return any("convergence" in g.runs and (g.runs.convergence == "undefined").any() for g in groups)
@@ -167,7 +177,8 @@ def _trend_rows(family: dict[float, Group], reps: int, seed: int) -> Iterator[di
         point, (lo, hi) = trend({r: metric(family[r].runs) for r in rhos}, reps, seed)
         means = "; ".join(f"{r:g}: {_num(float(np.mean(metric(family[r].runs))))}" for r in rhos)
         numbers = f"{_interval('Kendall τ', point, lo, hi)}, {sum(g.seeds for g in groups)} runs; {name} by ρ0: {means}"
-        result = withheld or verdict(point, lo, hi, 0.0, False, min(g.seeds for g in groups))
+        censored = _censored(groups) if claim == "C1" else None
+        result = withheld or censored or verdict(point, lo, hi, 0.0, False, min(g.seeds for g in groups))
         yield _row(claim, comparison, result, numbers, point, lo, hi)
 
 
@@ -186,7 +197,8 @@ def _pairwise(claim: str, x: Group, y: Group, metrics: list[tuple[str, str, bool
         point, (lo, hi) = est[m]
         numbers = (f"{_interval('P', point, lo, hi)}; means {_num(float(np.mean(extract[m](x.runs))))} vs "
                    f"{_num(float(np.mean(extract[m](y.runs))))}; {x.seeds} vs {y.seeds} seeds")
-        result = withheld or verdict(point, lo, hi, 0.5, True, min(x.seeds, y.seeds))
+        censored = _censored([x, y]) if m == "conv" else None
+        result = withheld or censored or verdict(point, lo, hi, 0.5, True, min(x.seeds, y.seeds))
         yield _row(claim, f"{comparison}: {what}", result, numbers, point, lo, hi)
 
 

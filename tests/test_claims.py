@@ -76,6 +76,16 @@ def test_censored_runs_count_as_K():
     assert got["C1"] == ["supported"]
 
 
+def test_convergence_claims_on_runs_that_all_are_censored_are_inconclusive_not_contradicted():
+    got = _verdicts(_grid(lambda r, s: np.nan, violation_of=lambda r, s: 10.0 - r + 0.01 * s))
+    assert got["C1"] == [f"inconclusive (every run censored at K = {K})"]
+    assert got["C2"] == ["supported"]  # the violation trend is measured all the same
+    partly = _verdicts(_grid(lambda r, s: np.nan if r < 2 else 5.0 + 0.1 * s))
+    assert partly["C1"] != [f"inconclusive (every run censored at K = {K})"]  # one converged ρ0 is information
+    pair = _verdicts(_matched(np.nan, np.nan))["C4"]  # converges sooner: censored; less violation: NaN violations tie
+    assert pair[0] == f"inconclusive (every run censored at K = {K})"
+
+
 def test_too_large_a_rho0_lowers_the_final_return():
     got = _verdicts(_grid(lambda r, s: 3.0, return_of=lambda r, s: (100.0 if r < 2 else 50.0) + s))
     assert got["C3"] == ["supported"]
