@@ -59,7 +59,7 @@ def test_leaderboard_and_every_figure_render_in_chromium(page: tuple[Path, int],
         assert img.shape[1] >= 700 and img.std() > 10
 
     shot = tmp_path / "phone.png"
-    _chromium(tmp_path / "profile", "--window-size=390,9000", f"--screenshot={shot}", index.as_uri())
+    _chromium(tmp_path / "profile", "--window-size=390,12000", f"--screenshot={shot}", index.as_uri())
     rgb = np.asarray(Image.open(shot).convert("RGB")).astype(int)
     assert rgb.shape[1] == 390 and rgb.std() > 20  # phone width, not blank
     # Plot lines are saturated colours; text, tables and frames are grey. Count the vertical blocks holding them:
