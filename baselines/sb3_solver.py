@@ -38,7 +38,7 @@ from envs.targets import eval_seed
 from suite.context import RunContext
 from suite.errors import did_you_mean
 from suite.spec import RunSpec
-from suite.store import ROLLOUT_FILE, atomic_write
+from suite.store import ROLLOUT_FILE
 
 
 class AccountingWrapper(gym.Wrapper):
@@ -239,7 +239,7 @@ class SB3Solver:
         ev = Evaluation(ret=float(ret.mean()), violation=float(viol.mean()), discounted_violation=float(dviol.mean()))
         self._cached = (self.acc.steps, ev)
         if rollout:
-            atomic_write(self.ctx.checkpoint_dir.parent / ROLLOUT_FILE, "".join(json.dumps(r) + "\n" for r in rollout))
+            self.ctx.save_artifact(ROLLOUT_FILE, "".join(json.dumps(r) + "\n" for r in rollout))
         self.eval_seconds += time.perf_counter() - t0
         return ev
 

@@ -22,6 +22,8 @@ class RunContext:
     log_curve: Callable[[dict[str, Any]], None] = lambda row: None
     progress: Callable[[dict[str, Any]], None] = lambda info: None
     should_stop: Callable[[], bool] = lambda: False
+    save_artifact: Callable[[str, str], None] = lambda name, text: None
+    """Keep a file of the run's (`name`, its text) in its folder of the store, e.g. the final policy's rollout."""
     extras: dict[str, Any] = field(default_factory=dict)
     learner_logs: tuple[str, ...] = ()
     """Formats of the inner learner's own log (SB3's: csv, tensorboard, json, log), written under `log_dir`; asked for

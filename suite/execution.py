@@ -120,7 +120,8 @@ def _execute_locked(spec: RunSpec, run: RunDir, previous: dict[str, Any], progre
             algorithm = ALGORITHMS.make(spec.algo, **spec.params)
             log_dir = run.path / "learner-logs" / f"attempt-{status['attempts']}" if learner_logs else None
             ctx = RunContext(spec=spec, checkpoint_dir=run.checkpoint_dir, log_curve=log_curve, progress=progress,
-                             should_stop=should_stop, learner_logs=learner_logs, log_dir=log_dir)
+                             should_stop=should_stop, save_artifact=run.write_artifact, learner_logs=learner_logs,
+                             log_dir=log_dir)
             iterations = algorithm.run(ctx)
             try:
                 for record in iterations:

@@ -28,6 +28,7 @@ from suite.records import IterationRecord
 from suite.spec import RunSpec
 
 ROLLOUT_FILE = "rollout.jsonl"
+_OWN_FILES = ("spec.json", "status.json", "iterations.jsonl", "curve.jsonl", "checkpoint")
 """Beside the records: one row per step of the final policy's first evaluation episode (the v_x(t) figure)."""
 STORE_SCHEMA = 1
 """The layout of a run folder and its records; bumped when a change makes old runs unreadable."""
@@ -181,6 +182,13 @@ class RunDir:
 
     def write_records(self, records: list[IterationRecord]) -> None:
         atomic_write(self.path / "iterations.jsonl", _jsonl([r.to_dict() for r in records]))
+
+    def write_artifact(self, name: str, text: str) -> None:
+        """A file an algorithm keeps beside its records (a plain name in the run's folder, written atomically)."""
+        if Path(name).name != name or name in _OWN_FILES or name.startswith("."):
+            raise ValueError(f"artifact name {name!r}: a plain file name, not one of the store's own "
+                             f"({', '.join(_OWN_FILES)})")
+        atomic_write(self.path / name, text)
 
     def curve(self) -> list[dict[str, Any]]:
         return _read_jsonl(self.path / "curve.jsonl")

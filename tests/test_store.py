@@ -113,3 +113,13 @@ def test_a_stopped_run_keeps_its_last_checkpoint_and_resumes_exactly(tmp_path):
     assert execute(stopped, store) == "done"
     strip = [{**r.to_dict(), "wall_s": 0} for r in store.run(reference).records()]
     assert [{**r.to_dict(), "wall_s": 0} for r in run.records()] == strip
+
+
+def test_an_artifact_is_a_plain_file_beside_the_records_never_one_of_the_stores_own(tmp_path):
+    run = ResultsStore(tmp_path).run(_spec(iterations=2))
+    run.path.mkdir(parents=True)
+    run.write_artifact("rollout.jsonl", "{}\n")
+    assert (run.path / "rollout.jsonl").read_text() == "{}\n"
+    for bad in ("status.json", "../escape.txt", "checkpoint", ".lock"):
+        with pytest.raises(ValueError, match="a plain file name"):
+            run.write_artifact(bad, "x")
