@@ -38,7 +38,7 @@ class MultiplierMethod:
         try:
             solver = make_solver(ctx, env, self.safety_layer)
             target = target_of(env)
-            yield from _outer_loop(ctx, solver, self.multipliers, target)
+            yield from _outer_loop(ctx, solver, self.multipliers, target, self.safety_layer)
         finally:
             close = getattr(solver, "close", None)  # the solver's own evaluation envs
             if close is not None:
@@ -46,7 +46,8 @@ class MultiplierMethod:
             env.close()
 
 
-def _outer_loop(ctx: RunContext, solver: InnerSolver, m: MultiplierRule, target: Target | None) -> Iterator[IterationRecord]:
+def _outer_loop(ctx: RunContext, solver: InnerSolver, m: MultiplierRule, target: Target | None,
+                safety_layer: bool = False) -> Iterator[IterationRecord]:
     budget, k0, wall = ctx.spec.budget, 0, 0.0
     latest = _latest_checkpoint(ctx.checkpoint_dir)
     if latest is not None:
@@ -68,6 +69,7 @@ def _outer_loop(ctx: RunContext, solver: InnerSolver, m: MultiplierRule, target:
             dual_gap=oracle.get("dual_gap", math.nan),
             target_return=target.return_threshold if target else math.nan,
             target_tolerance=target.violation_tolerance if target else math.nan,
+            projected_steps=float(getattr(solver, "projected_steps", math.nan)) if safety_layer else math.nan,
         )
         ctx.progress({"k": k, "lam": m.lam, "rho": m.rho, "eval_return": ev.ret, "eval_violation": ev.violation,
                       "env_steps": solver.env_steps})

@@ -49,7 +49,22 @@ def return_line(runs: pd.DataFrame) -> str:
 
 def env_notes(runs: pd.DataFrame) -> list[tuple[str, str]]:
     """The (label, text) lines shown above an env's leaderboard."""
-    return [("target", target_line(runs)), ("final return", return_line(runs))]
+    return [("target", target_line(runs)), ("final return", return_line(runs)), *projection_lines(runs)]
+
+
+def projection_lines(runs: pd.DataFrame) -> list[tuple[str, str]]:
+    """Per safety-layer configuration, how many training steps its layer changed: a layer that never acts is no layer."""
+    done = runs[runs.status == "done"]
+    if "projected_train_steps" not in done:
+        return []
+    lines = []
+    for config, g in done[done.projected_train_steps.notna()].groupby("config", sort=True):
+        steps, total = g.projected_train_steps, g.total_env_steps if "total_env_steps" in g else None
+        share = f" of {total.mean():,.0f}" if total is not None else ""
+        idle = int((steps == 0).sum())
+        lines.append(("safety layer", f"{config}: it changed {steps.mean():,.0f}{share} training steps' actions (mean "
+                      f"over {len(g)} seeds){f'; none at all in {idle} seeds' if idle else ''}"))
+    return lines
 
 
 def failed_lines(runs: pd.DataFrame) -> list[tuple[str, str]]:

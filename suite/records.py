@@ -32,6 +32,8 @@ class IterationRecord:
     """The run's solved target as the env declared it at run time: return threshold and violation tolerance (NaN where
     the env declares no target), so a report judges the run by the target it ran against."""
     target_tolerance: float = math.nan
+    projected_steps: float = math.nan
+    """Training steps so far whose action a safety layer changed (NaN without one): the layer's effect, not its presence."""
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -56,7 +58,7 @@ class IterationRecord:
 
     def non_finite(self) -> list[str]:
         """Names of the measured fields that are NaN or infinite (the optional oracle and target fields excepted)."""
-        optional = {"optimum", "dual", "dual_gap", "target_return", "target_tolerance"}
+        optional = {"optimum", "dual", "dual_gap", "target_return", "target_tolerance", "projected_steps"}
         return [
             f.name for f in fields(self)
             if f.name not in optional and isinstance(getattr(self, f.name), float) and not math.isfinite(getattr(self, f.name))

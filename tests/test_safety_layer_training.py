@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import gymnasium as gym
@@ -99,3 +100,11 @@ def test_safety_layer_run_differs_from_the_unconstrained_run_in_training_violati
         runs[algo] = store.run(spec).records()[-1]
     assert runs["safety-layer"].env_steps == runs["unconstrained"].env_steps == STEPS
     assert runs["safety-layer"].train_violation < runs["unconstrained"].train_violation
+    assert runs["safety-layer"].projected_steps > 0 and math.isnan(runs["unconstrained"].projected_steps)
+
+    from reports.notes import projection_lines
+    from suite.tables import runs_frame
+
+    lines = projection_lines(runs_frame(store, "t"))
+    assert [label for label, _ in lines] == ["safety layer"]  # the layer's effect is in the report, the others' not
+    assert f"it changed {runs['safety-layer'].projected_steps:,.0f} training steps' actions (mean over 1 seeds)" in lines[0][1]
