@@ -31,7 +31,7 @@ def test_pendulum_runs_the_lam0_matched_lagrangian_for_each_rho0_on_both_costs()
     assert [a["name"] for a in experiments[0]["algo"]] == [a["name"] for a in experiments[1]["algo"]]
 
 
-def test_linear_names_both_safety_models():
+def test_linear_names_its_safety_model():
     (exp,) = load_preset("linear").experiments
     models = [a.get("learner_kwargs", {}).get("safety_model") for a in exp["algo"] if a["name"] == "safety-layer"]
-    assert sorted(models) == ["exact", "learned"]
+    assert models == ["exact"]  # the learned one is cut to fit 10 seeds in 45 minutes (see the preset's description)
