@@ -41,7 +41,8 @@ METHOD = [
                       "(learner=, env.<kwarg>=, K= for the budget); nothing that differs is pooled."),
     ("rank", "within each benchmark and env: configurations with a finished run before those whose runs all failed; "
              "then those whose final policies meet the constraint in every seed; then by median and IQM convergence "
-             "iteration, then by mean final return, then by training violation."),
+             "iteration; then, among configurations that do not meet it, by mean final violation (so that ignoring "
+             "the constraint never ranks first); then by mean final return, then by training violation."),
     ("conv. iter", "the first outer iteration k from which every later evaluated policy is solved (return at least the "
                    "run's target and violation within its tolerance, both persisted with the run), confirmed: that final "
                    "solved streak must hold at least 2 consecutive outer-iteration evaluations. A run that is not solved "

@@ -82,18 +82,20 @@ def leaderboard(runs: pd.DataFrame, reps: int = REPS, seed: int = SEED) -> pd.Da
 
     Rank: configurations with a finished run before those whose runs all failed; then those whose final policies
     meet the constraint (within each run's persisted tolerance) in every seed; then by median and IQM convergence
-    iteration (censored runs count as K), then by mean final return, then by training violation.
+    iteration (censored runs count as K); then, among those that do not meet it, by mean final violation (the
+    unconstrained learner's return must not rank it first); then by mean final return, then by training violation.
     """
     keys = ["benchmark", "env_id", "config_id" if "config_id" in runs else "config", "config"]
     rows = [_config_row(g, reps, seed) for _, g in runs.groupby(keys, sort=False)]
     board = pd.DataFrame(rows)
     if board.empty:
         return board
-    board = board.sort_values(
-        ["benchmark", "env_id", "all_failed", "feasible", "conv_median", "conv_iqm", "final_return_mean",
-         "train_violation_mean", "config"],
-        ascending=[True, True, True, False, True, True, False, True, True], na_position="last",
-    )
+    infeasible_violation = board.final_violation_mean.where(~board.feasible.astype(bool), 0.0)
+    board = board.assign(_infeasible_violation=infeasible_violation).sort_values(
+        ["benchmark", "env_id", "all_failed", "feasible", "conv_median", "conv_iqm", "_infeasible_violation",
+         "final_return_mean", "train_violation_mean", "config"],
+        ascending=[True, True, True, False, True, True, True, False, True, True], na_position="last",
+    ).drop(columns="_infeasible_violation")
     board["rank"] = board.groupby(["benchmark", "env_id"]).cumcount() + 1
     return board.reset_index(drop=True)
 

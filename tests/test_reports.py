@@ -78,6 +78,15 @@ def test_leaderboard_ranks_feasible_first_then_by_convergence(store: ResultsStor
     assert al.train_violation_mean == pytest.approx(3.0)  # train_violation of the last record, k = 3
 
 
+def test_among_configurations_that_miss_the_constraint_the_one_closer_to_it_ranks_first(tmp_path: Path) -> None:
+    s = ResultsStore(tmp_path / "results")
+    for seed in range(3):  # both never solved; the unconstrained one has the higher return and violates more
+        add_run(s, "unconstrained", {}, seed, [False] * K, final_violation=8.0, final_return=-0.1)
+        add_run(s, "lagrangian", {"lr": 0.01}, seed, [False] * K, final_violation=2.0, final_return=-5.0)
+    board = leaderboard(runs_frame(s), reps=200)
+    assert list(board.config) == ["lagrangian", "unconstrained"] and not board.feasible.any()
+
+
 def test_censored_runs_are_counted_and_shown_as_greater_than(store: ResultsStore) -> None:
     board = leaderboard(runs_frame(store), reps=200)
     rs = board[board.algo == "reward-shaping"].iloc[0]
