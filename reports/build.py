@@ -39,7 +39,8 @@ METHOD = [
                       "and its parameters, env and env kwargs, learner and learner kwargs, budget). The label shows the "
                       "algorithm, its ρ0 and c_ρ, and every other spec field that varies within the benchmark and env "
                       "(learner=, env.<kwarg>=, K= for the budget); nothing that differs is pooled."),
-    ("rank", "within each benchmark and env: configurations with a finished run before those whose runs all failed; "
+    ("rank", "within each benchmark, env and env_kwargs (another cost is another problem, its violation in other "
+             "units): configurations with a finished run before those whose runs all failed; "
              "then those whose final policies meet the constraint in every seed; then by median and IQM convergence "
              "iteration; then, among configurations that do not meet it, by mean final violation (so that ignoring "
              "the constraint never ranks first); then by mean final return, then by training violation."),

@@ -9,6 +9,7 @@ import pandas as pd
 
 from reports.stats import REPS, SEED, seed_statistics
 from suite.metrics import IQM_MIN_SEEDS, depends_on_censored, summarize
+from suite.spec import json_key
 
 INTERVAL_STATS = {"conv": ("median", "iqm"), "conv_steps": ("median", "iqm"), "train_violation": ("mean",)}
 LOWER_BOUND_STATS = [(c, s) for c in ("conv", "conv_steps") for s in INTERVAL_STATS[c]]
@@ -40,6 +41,7 @@ def _config_row(g: pd.DataFrame, reps: int, seed: int) -> dict:
         "benchmark": g.benchmark.iloc[0], "env_id": g.env_id.iloc[0], "config": g.config.iloc[0], "algo": g.algo.iloc[0],
         "config_id": g.config_id.iloc[0] if "config_id" in g else g.config.iloc[0],
         "learner": g.learner.iloc[0] if "learner" in g else "",
+        "env_variant": json_key(dict(g.env_kwargs.iloc[0])) if "env_kwargs" in g else "{}",
         "seeds": len(done), "failed": int((g.status == "failed").sum()), "all_failed": done.empty, "K": K, "S": S,
         "convergence_defined": defined, "censored": int(censored.sum()) if defined else 0,
         "unconfirmed": int((status == "unconfirmed").sum()) if defined else 0,
@@ -80,7 +82,8 @@ def leaderboard(runs: pd.DataFrame, reps: int = REPS, seed: int = SEED) -> pd.Da
         runs count in convergence steps
     :param reps: bootstrap resamples for each interval; `seed` seeds them
 
-    Rank: configurations with a finished run before those whose runs all failed; then those whose final policies
+    Rank, within each env and env_kwargs (another cost, say, is another problem, its violation in other units):
+    configurations with a finished run before those whose runs all failed; then those whose final policies
     meet the constraint (within each run's persisted tolerance) in every seed; then by median and IQM convergence
     iteration (censored runs count as K); then, among those that do not meet it, by mean final violation (the
     unconstrained learner's return must not rank it first); then by mean final return, then by training violation.
@@ -92,11 +95,11 @@ def leaderboard(runs: pd.DataFrame, reps: int = REPS, seed: int = SEED) -> pd.Da
         return board
     infeasible_violation = board.final_violation_mean.where(~board.feasible.astype(bool), 0.0)
     board = board.assign(_infeasible_violation=infeasible_violation).sort_values(
-        ["benchmark", "env_id", "all_failed", "feasible", "conv_median", "conv_iqm", "_infeasible_violation",
+        ["benchmark", "env_id", "env_variant", "all_failed", "feasible", "conv_median", "conv_iqm", "_infeasible_violation",
          "final_return_mean", "train_violation_mean", "config"],
-        ascending=[True, True, True, False, True, True, True, False, True, True], na_position="last",
+        ascending=[True, True, True, True, False, True, True, True, False, True, True], na_position="last",
     ).drop(columns="_infeasible_violation")
-    board["rank"] = board.groupby(["benchmark", "env_id"]).cumcount() + 1
+    board["rank"] = board.groupby(["benchmark", "env_id", "env_variant"]).cumcount() + 1
     return board.reset_index(drop=True)
 
 

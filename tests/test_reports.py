@@ -87,6 +87,18 @@ def test_among_configurations_that_miss_the_constraint_the_one_closer_to_it_rank
     assert list(board.config) == ["lagrangian", "unconstrained"] and not board.feasible.any()
 
 
+def test_ranks_restart_for_each_env_variant_whose_violation_is_another_measure(tmp_path: Path) -> None:
+    s = ResultsStore(tmp_path / "results")
+    for seed in range(2):
+        for cost, violation in (("indicator", 5.0), ("depth", 0.5)):
+            for algo, scale in (("lagrangian", 1.0), ("unconstrained", 2.0)):
+                add_run(s, algo, {}, seed, [False] * K, final_violation=violation * scale, env_kwargs={"cost": cost})
+    board = leaderboard(runs_frame(s), reps=100)
+    ranked = list(zip(board.config, board["rank"], strict=True))
+    assert ranked == [("lagrangian env.cost=depth", 1), ("unconstrained env.cost=depth", 2),
+                      ("lagrangian env.cost=indicator", 1), ("unconstrained env.cost=indicator", 2)]
+
+
 def test_censored_runs_are_counted_and_shown_as_greater_than(store: ResultsStore) -> None:
     board = leaderboard(runs_frame(store), reps=200)
     rs = board[board.algo == "reward-shaping"].iloc[0]
