@@ -46,7 +46,10 @@ def forecast(specs: Sequence[RunSpec], store: ResultsStore, slots: int) -> Forec
     out = Forecast()
     total, used = 0.0, set()
     for spec in specs:
-        state = store.run(spec).state()
+        try:
+            state = store.run(spec).state()
+        except CorruptRun:  # `run` leaves it alone too, and lists it
+            state = "unreadable"
         out.states.setdefault((spec.env_id, labels[spec.run_id][1]), Counter())[state] += 1
         if state == "done":
             continue
