@@ -51,7 +51,7 @@ def forecast(specs: Sequence[RunSpec], store: ResultsStore, slots: int) -> Forec
         except CorruptRun:  # `run` leaves it alone too, and lists it
             state = "unreadable"
         out.states.setdefault((spec.env_id, labels[spec.run_id][1]), Counter())[state] += 1
-        if state == "done":
+        if state in ("done", "unreadable"):  # run() skips both
             continue
         out.to_run += 1
         key = next((k for k in _similar(spec) if rates.get(k)), None)
