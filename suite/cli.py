@@ -283,7 +283,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.imports or getattr(args, "imports_after", []):
             _import_modules(args)
-        return args.func(args)
+        code = args.func(args)
+        sys.stdout.flush()  # a reader that has gone shows here, inside this handler, not in the flush at exit
+        return code
     except BrokenPipeError:  # `icrl-bench list | head`: the reader has gone, which is no error of ours
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0

@@ -145,7 +145,10 @@ def test_a_worker_node_dies_mid_benchmark(tmp_path: Path, cluster: tuple[list[st
         while victim is None and bench.poll() is None and time.monotonic() < deadline:
             time.sleep(0.1)
             victim = _early_run_on_worker(store, raylet)
-        assert victim is not None, "no run was seen starting on the worker node after a finished one"
+        if victim is None:
+            bench.kill()
+            pytest.fail(f"no run was seen starting on the worker node after a finished one; the benchmark said:\n"
+                        f"{bench.communicate(timeout=30)[0]}")
         finished_before = {run.path.name: run.records() for run in store.runs("cluster") if run.status()["status"] == "done"}
         os.kill(raylet.pid, signal.SIGKILL)
         output, _ = bench.communicate(timeout=240)
