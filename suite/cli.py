@@ -10,11 +10,15 @@ import sys
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from suite.errors import SpecError, SuiteError, unknown
 from suite.registry import ALGORITHMS
-from suite.spec import EXECUTORS, load_preset, preset_names, with_overrides
+from suite.spec import EXECUTORS, Preset, load_preset, preset_names, with_overrides
 from suite.store import ResultsStore, StoreWriteError
+
+if TYPE_CHECKING:
+    from suite.checks import Plan
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -50,13 +54,9 @@ def _warn_unreadable(store: ResultsStore, benchmark: str | None) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from suite.checks import plan
     from suite.runner import run_benchmark
 
-    preset = with_overrides(load_preset(args.preset), args.set)
-    planned = plan(preset, algos=args.algo, envs=args.env, seeds=args.seeds)
-    for message in planned.left_out + planned.duplicates:
-        _warn(message)
+    preset, planned = _planned(args)
     specs = planned.specs
     if not specs:
         print(f"nothing to run: preset `{preset.name}` has no runs for --algo {args.algo} --env {args.env}", file=sys.stderr)
@@ -102,14 +102,21 @@ def _slots(executor: str, workers: int | None) -> int:
     return 1 if executor == "serial" else workers or os.cpu_count() or 1
 
 
-def _cmd_plan(args: argparse.Namespace) -> int:
+def _planned(args: argparse.Namespace) -> tuple[Preset, Plan]:
+    """The preset of `run` / `plan` with its --set overrides, checked and expanded; its warnings said."""
     from suite.checks import plan
-    from suite.forecast import forecast, render
 
     preset = with_overrides(load_preset(args.preset), args.set)
     planned = plan(preset, algos=args.algo, envs=args.env, seeds=args.seeds)
     for message in planned.left_out + planned.duplicates:
         _warn(message)
+    return preset, planned
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from suite.forecast import forecast, render
+
+    preset, planned = _planned(args)
     slots = _slots(args.executor or preset.executor, args.workers)
     print(render(preset.name, planned.specs, forecast(planned.specs, ResultsStore(args.results), slots), slots))
     return 0
