@@ -37,7 +37,7 @@ from baselines.solver import Evaluation
 from envs.targets import eval_seed
 from suite.context import RunContext
 from suite.errors import did_you_mean
-from suite.spec import RunSpec
+from suite.spec import RunSpec, divisor_below
 from suite.store import ROLLOUT_FILE
 
 
@@ -355,7 +355,7 @@ def _check_rollout(model: BaseAlgorithm, spec: RunSpec) -> None:
     """An on-policy learner collects whole rollouts: `steps_per_iter` must be a multiple of one, or budgets lie."""
     rollout, steps = int(model.n_steps) * model.n_envs, spec.budget.steps_per_iter
     if steps % rollout:
-        fit = next(d for d in range(min(rollout, steps), 0, -1) if steps % d == 0)
+        fit = divisor_below(steps, rollout)
         raise ValueError(f"budget.steps_per_iter = {steps} is not a multiple of {type(model).__name__}'s rollout of "
                          f"{rollout} steps (n_steps = {model.n_steps}, {model.n_envs} env): it collects whole rollouts, so "
                          f"its iterations would not take {steps} steps each; set learner_kwargs.n_steps to a divisor of "

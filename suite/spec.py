@@ -26,8 +26,8 @@ def _check_count(name: str, value: object, minimum: int) -> None:
         raise ValueError(f"budget.{name} must be an integer >= {minimum}, got {value!r}")
 
 
-def _divisor_below(n: int, limit: int) -> int:
-    """The largest divisor of `n` that is <= `limit` (a suggestion for eval_every)."""
+def divisor_below(n: int, limit: int) -> int:
+    """The largest divisor of `n` that is <= `limit` (a suggested eval_every, or an on-policy rollout length)."""
     return next(d for d in range(min(limit, n), 0, -1) if n % d == 0)
 
 
@@ -50,7 +50,7 @@ class Budget:
         _check_count("eval_every", self.eval_every, 0)
         steps, every = self.steps_per_iter, self.eval_every
         if every and steps % every:
-            hint = _divisor_below(steps, every)
+            hint = divisor_below(steps, every)
             raise ValueError(f"budget.eval_every = {every} does not divide budget.steps_per_iter = {steps}: curve points "
                              f"must fall on every iteration's end; use a divisor of {steps} (e.g. {hint}) or 0 for no curve")
 
