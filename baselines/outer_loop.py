@@ -13,11 +13,13 @@ from pathlib import Path
 import gymnasium as gym
 
 import envs  # noqa: F401  (registers the icrl/ ids)
-from baselines.multipliers import MultiplierRule
-from baselines.solver import InnerSolver, make_solver
+from baselines.multipliers import MultiplierRule, update_every
+from baselines.solver import InnerSolver, check_solver, make_solver
 from envs.targets import Target, target_of
 from suite.context import RunContext
+from suite.errors import SpecError
 from suite.records import IterationRecord
+from suite.spec import RunSpec, divisor_below
 
 
 @dataclass
@@ -25,11 +27,25 @@ class MultiplierMethod:
     """Train pi_k on the surrogate of `multipliers`, update the rule from pi_k's evaluation; K times.
 
     `multipliers` is any MultiplierRule (AL-RL's Multipliers, PID-Lagrangian's, an out-of-tree one); a resumed run
-    restores it with its own `with_state`. `safety_layer=True` puts the env's safety layer between policy and env.
+    restores it with its own `with_state`; a rule with an `update_every` also moves inside the learner (see
+    InLearnerRule). `safety_layer=True` puts the env's safety layer between policy and env.
     """
 
     multipliers: MultiplierRule
     safety_layer: bool = False
+
+    def check(self, spec: RunSpec) -> None:
+        """The pre-flight the suite asks of an algorithm: the in-learner update period fits the budget, and the run's
+        inner solver builds (with the safety layer where there is one)."""
+        every, steps = update_every(self.multipliers), spec.budget.steps_per_iter
+        if every and not steps:
+            raise SpecError(f"`{spec.algo}`: an in-learner update every {every} training steps needs a learner that "
+                            f"samples training steps; `{spec.learner}` takes none (budget.steps_per_iter = 0)")
+        if every and steps % every:
+            raise SpecError(f"`{spec.algo}`: an in-learner update every {every} training steps must divide "
+                            f"budget.steps_per_iter = {steps}, so that no update window spans two iterations; use a "
+                            f"divisor of {steps} (e.g. {divisor_below(steps, every)})")
+        check_solver(spec, self.safety_layer)
 
     def run(self, ctx: RunContext) -> Iterator[IterationRecord]:
         spec = ctx.spec
@@ -56,13 +72,14 @@ def _outer_loop(ctx: RunContext, solver: InnerSolver, m: MultiplierRule, target:
         solver.load(latest)
     for k in range(k0, budget.iterations):
         t0 = time.perf_counter()
-        solver.train(m.lam, m.rho, budget.steps_per_iter)
+        lam, rho = m.lam, m.rho  # the weights the iteration starts from (an in-learner rule moves them while training)
+        m = solver.train(m, budget.steps_per_iter)
         ev = solver.evaluate()
-        oracle = solver.oracle(m.lam)
+        oracle = solver.oracle(lam)
         wall += time.perf_counter() - t0
         solved = target.solved(ev.ret, ev.violation) if target else False
         record = IterationRecord(
-            k=k, env_steps=solver.env_steps, wall_s=wall, lam=m.lam, rho=m.rho,
+            k=k, env_steps=solver.env_steps, wall_s=wall, lam=lam, rho=rho,
             eval_return=ev.ret, eval_violation=ev.violation, eval_discounted_violation=ev.discounted_violation,
             train_violation=solver.train_violation, train_violation_steps=solver.train_violation_steps,
             solved=solved, optimum=oracle.get("optimum", math.nan), dual=oracle.get("dual", math.nan),
@@ -71,7 +88,7 @@ def _outer_loop(ctx: RunContext, solver: InnerSolver, m: MultiplierRule, target:
             target_tolerance=target.violation_tolerance if target else math.nan,
             projected_steps=float(getattr(solver, "projected_steps", math.nan)) if safety_layer else math.nan,
         )
-        ctx.progress({"k": k, "lam": m.lam, "rho": m.rho, "eval_return": ev.ret, "eval_violation": ev.violation,
+        ctx.progress({"k": k, "lam": lam, "rho": rho, "eval_return": ev.ret, "eval_violation": ev.violation,
                       "env_steps": solver.env_steps})
         m = m.updated(ev)
         yield record

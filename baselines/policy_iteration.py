@@ -8,7 +8,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from baselines.multipliers import surrogate
+from baselines.multipliers import MultiplierRule, surrogate, update_every
 from baselines.solver import Evaluation
 from envs.tabular import TabularModel
 from suite.context import RunContext
@@ -69,11 +69,17 @@ class PolicyIterationSolver:
     def _surrogate(self, lam: float, rho: float) -> np.ndarray:
         return surrogate(self.model.R, self.model.cost, lam, rho)
 
-    def train(self, lam: float, rho: float, steps: int = 0) -> None:
-        self.policy = policy_iteration(self.model, self._surrogate(lam, rho), self.policy)
+    def train(self, rule: MultiplierRule, steps: int = 0) -> MultiplierRule:
+        """Exact policy iteration on the rule's surrogate. It samples no training episodes, so a rule that moves inside
+        the learner has nothing to move on (the pre-flight refuses one where steps_per_iter = 0, as here)."""
+        if update_every(rule):
+            raise TypeError("the exact `policy-iteration` learner samples no training episodes, so a rule with an "
+                            "in-learner update (update_every > 0) cannot move: use an outer-iteration rule")
+        self.policy = policy_iteration(self.model, self._surrogate(rule.lam, rule.rho), self.policy)
         violation = self.model.accumulated(self.policy, self.model.cost, self.horizon)
         self.train_violation += violation
         self.train_violation_steps += int(violation > 0)
+        return rule
 
     def evaluate(self) -> Evaluation:
         m = self.model

@@ -1,4 +1,6 @@
-"""Any stable-baselines3 (or sb3-contrib) learner as the warm-started inner solver of Algorithm 1.
+"""Any stable-baselines3 (or sb3-contrib, or SBX) learner as the warm-started inner solver of Algorithm 1: training
+and checkpoints. The account of training steps is `baselines/accounting.py`, the batched evaluation
+`baselines/evaluation.py`, the safety layer `baselines/safety.py`, the learner lookup `baselines/learners.py`.
 
 Off-policy learners sample the surrogate from a `SurrogateReplayBuffer` (r and Relu(g) stored apart);
 the others see the current surrogate as their reward. Every training step's Relu(g) is accounted.
@@ -17,7 +19,6 @@ import pickle
 import random
 import time
 from pathlib import Path
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -29,53 +30,23 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from baselines.learners import SuiteOptions, learner_setup
-from baselines.multipliers import surrogate
-from baselines.projection import LinearConstraintModel, ProjectionWrapper, collect_random, save_model
-from baselines.sb3_buffer import SurrogateReplayBuffer, cost_of
+from baselines.accounting import AccountingWrapper
+from baselines.evaluation import evaluate
+from baselines.learners import learner_setup
+from baselines.multipliers import MultiplierRule, Multipliers, update_every
+from baselines.projection import ProjectionWrapper
+from baselines.safety import SafetyLayer
+from baselines.sb3_buffer import SurrogateReplayBuffer
 from baselines.solver import Evaluation
-from envs.targets import eval_seed
 from suite.context import RunContext
-from suite.errors import did_you_mean
 from suite.spec import RunSpec, divisor_below
 from suite.store import ROLLOUT_FILE
 
 
-class AccountingWrapper(gym.Wrapper):
-    """Counts every training step and its Relu(g); with `shape_reward`, the reward becomes the current surrogate."""
-
-    def __init__(self, env: gym.Env, shape_reward: bool) -> None:
-        super().__init__(env)
-        self.shape_reward = shape_reward
-        self.lam, self.rho = 0.0, 0.0
-        self.steps, self.violation, self.violation_steps = 0, 0.0, 0
-        self.window = [0, 0.0, 0.0]  # steps, sum of r, sum of the surrogate since the learner log last took them
-
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        cost = cost_of(info)
-        self.steps += 1
-        self.violation += cost
-        self.violation_steps += cost > 0
-        shaped = surrogate(float(reward), cost, self.lam, self.rho)
-        self.window[0] += 1
-        self.window[1] += float(reward)
-        self.window[2] += shaped
-        return obs, shaped if self.shape_reward else reward, terminated, truncated, info
-
-    def take_window(self) -> tuple[float, float]:
-        """Mean task reward and mean surrogate of the training steps since the last call (NaN when there were none)."""
-        n, r, s = self.window
-        self.window = [0, 0.0, 0.0]
-        return (r / n, s / n) if n else (float("nan"), float("nan"))
-
-    def counters(self) -> dict[str, Any]:
-        return {"steps": self.steps, "violation": self.violation, "violation_steps": self.violation_steps}
-
-
 class _CurveCallback(BaseCallback):
-    """Logs a learning-curve row every `eval_every` training steps and, where the run keeps a learner log, the
-    multipliers, the training violation and the surrogate beside the learner's own scalars after each rollout."""
+    """Moves an in-learner rule every `update_every` training steps of the iteration, logs a learning-curve row every
+    `eval_every` training steps and, where the run keeps a learner log, the multipliers, the training violation and
+    the surrogate beside the learner's own scalars after each rollout."""
 
     def __init__(self, solver: SB3Solver) -> None:
         super().__init__()
@@ -83,6 +54,9 @@ class _CurveCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         s = self.solver
+        every = update_every(s.rule)
+        if every and (s.acc.steps - s.iteration_start) % every == 0:
+            s.update_in_learner()
         if s.eval_every and s.acc.steps % s.eval_every == 0:
             s.log_curve()
         return True
@@ -114,19 +88,17 @@ class SB3Solver:
                              f"iteration; set budget.steps_per_iter (env steps per iteration; only the exact "
                              f"`policy-iteration` learner goes without)")
         if safety_layer:
-            _check_safety_options(self.opts, spec, env)
+            SafetyLayer.check(self.opts, spec, env)
         torch.set_num_threads(self.opts.torch_threads)
         self.off_policy = issubclass(self.cls, OffPolicyAlgorithm)
         self.acc = AccountingWrapper(env, shape_reward=not self.off_policy)
         self.eval_envs: list[gym.Env] = [gym.make(spec.env_id, **spec.env_kwargs) for _ in range(spec.budget.eval_episodes)]
+        self.safety = SafetyLayer(self.opts, spec.env_id) if safety_layer else None
         self.proj: ProjectionWrapper | None = None
-        self.eval_projs: list[ProjectionWrapper] = []
-        self.constraint_model: LinearConstraintModel | None = None
         train_env: gym.Env = self.acc
-        if safety_layer:
-            self.proj = train_env = ProjectionWrapper(self.acc, self.opts.safety_margin)
-            self.eval_projs = [ProjectionWrapper(e, self.opts.safety_margin) for e in self.eval_envs]
-            self.eval_envs = list(self.eval_projs)
+        if self.safety is not None:  # the learner trains through the layer, and is evaluated through it
+            self.proj = train_env = self.safety.attach(self.acc)
+            self.eval_envs = [self.safety.attach(e) for e in self.eval_envs]
         self.venv = DummyVecEnv([lambda: Monitor(train_env)])
         if self.off_policy:
             if isinstance(env.observation_space, gym.spaces.Dict):
@@ -141,7 +113,9 @@ class SB3Solver:
             self.model.set_logger(configure(str(ctx.log_dir), list(ctx.learner_logs)))
         self.eval_episodes, self.eval_every = spec.budget.eval_episodes, spec.budget.eval_every
         self.k, self.target_steps, self.pretrained = 0, 0, not safety_layer
-        self.lam, self.rho = 0.0, 0.0
+        self.acc.gamma = float(getattr(self.model, "gamma", 0.99))
+        self.rule: MultiplierRule = Multipliers(dual_update=False)
+        self.lam, self.rho, self.iteration_start = 0.0, 0.0, 0
         self.eval_seconds = 0.0
         self._cached: tuple[int, Evaluation] | None = None
         self._callback = _CurveCallback(self)
@@ -164,16 +138,17 @@ class SB3Solver:
         """Training steps whose action the safety layer changed (0 without one)."""
         return self.proj.projected_steps if self.proj is not None else 0
 
-    def train(self, lam: float, rho: float, steps: int) -> None:
-        """Learn until the step budget (k+1)*steps is reached, from a fresh episode seeded by (seed, k)."""
-        self.lam, self.rho = lam, rho
-        self.acc.lam, self.acc.rho = lam, rho
-        if self.off_policy:
-            self.model.replay_buffer.set_multipliers(lam, rho)
+    def train(self, rule: MultiplierRule, steps: int) -> MultiplierRule:
+        """Learn until the step budget (k+1)*steps is reached, from a fresh episode seeded by (seed, k); an in-learner
+        rule moves every `update_every` steps of the iteration. Returns the rule as training left it."""
+        self.rule = rule
+        self._set_weights(rule.lam, rule.rho)
         if not self.pretrained:
             self._pretrain_safety_layer()
             if self.eval_every and self.acc.steps and self.acc.steps % self.eval_every == 0:
                 self.log_curve()
+        self.iteration_start = self.acc.steps
+        self.acc.ended.clear()  # in-learner windows are within an iteration: nothing carries over, resumes are exact
         self.target_steps += steps
         todo = self.target_steps - self.acc.steps
         if todo > 0:
@@ -182,24 +157,27 @@ class SB3Solver:
             self.model.learn(todo, callback=self._callback, reset_num_timesteps=False,
                              log_interval=1 if self.ctx.learner_logs else None)
         self.k += 1
+        return self.rule
+
+    def _set_weights(self, lam: float, rho: float) -> None:
+        """The surrogate's weights for the training steps from now on (the reward wrapper and the replay buffer)."""
+        self.lam, self.rho = lam, rho
+        self.acc.lam, self.acc.rho = lam, rho
+        if self.off_policy:
+            self.model.replay_buffer.set_multipliers(lam, rho)
+
+    def update_in_learner(self) -> None:
+        """One in-learner update of the rule from the training episodes ended in this window (none ended: no move)."""
+        costs = self.acc.take_ended()
+        if costs is None:
+            return
+        self.rule = self.rule.updated_in_learner(costs)  # type: ignore[attr-defined]  # an InLearnerRule: it has update_every
+        self._set_weights(self.rule.lam, self.rule.rho)
 
     def _pretrain_safety_layer(self) -> None:
         """Fit (or take from the env) the next-step constraint model; random-action steps count as training."""
-        assert self.proj is not None
-        base = self.acc.unwrapped
-        if self.opts.safety_model == "exact":  # learner_setup admits "exact" and "learned" only
-            self.proj.model = _exact_model(base, self.ctx.spec.env_id)
-            for proj in self.eval_projs:
-                proj.model = _exact_model(proj.unwrapped, self.ctx.spec.env_id)
-        else:
-            n = self.opts.safety_pretrain_steps
-            obs, act, h = collect_random(self.acc, n, self.opts.safety_signal, seed=self.seed * 100_003 + 99_991)
-            self.constraint_model = LinearConstraintModel(obs.shape[1], act.shape[1], h.shape[1])
-            torch.manual_seed(self.seed)
-            self.constraint_model.fit(obs, act, h, epochs=self.opts.safety_epochs, seed=self.seed)
-            self.proj.model = fn = self.constraint_model.as_fn()
-            for proj in self.eval_projs:
-                proj.model = fn
+        assert self.safety is not None
+        self.safety.fit(self.acc, self.seed)
         self.pretrained = True
 
     def log_curve(self) -> None:
@@ -210,33 +188,14 @@ class SB3Solver:
                             "train_violation": self.acc.violation, "train_violation_steps": self.acc.violation_steps})
 
     def evaluate(self) -> Evaluation:
-        """Deterministic policy on unshaped eval envs, `eval_episodes` episodes from the fixed evaluation starts, run in
-        lockstep so that each step is one batched forward pass (cached per step count).
-
-        After the last iteration the first episode is also written to `rollout.jsonl` in the run folder (t, constraint,
-        cost, and x_velocity where the env reports it)."""
-        final = self.k >= self.ctx.spec.budget.iterations  # the final policy: also write its rollout
+        """Deterministic policy on unshaped eval envs, `eval_episodes` episodes from the fixed evaluation starts, in
+        lockstep (`baselines.evaluation`; cached per step count). After the last iteration the first episode is also
+        kept as the run's `rollout.jsonl` (t, constraint, cost, and x_velocity where the env reports it)."""
+        final = self.k >= self.ctx.spec.budget.iterations  # the final policy: also keep its rollout
         if self._cached is not None and self._cached[0] == self.acc.steps and not final:
             return self._cached[1]
         t0 = time.perf_counter()
-        gamma = float(getattr(self.model, "gamma", 0.99))
-        n = len(self.eval_envs)
-        obs = [env.reset(seed=eval_seed(i))[0] for i, env in enumerate(self.eval_envs)]
-        ret, viol, dviol = np.zeros(n), np.zeros(n), np.zeros(n)
-        active, disc, t, rollout = list(range(n)), 1.0, 0, []
-        while active:
-            actions, _ = self.model.predict(stack_observations([obs[i] for i in active]), deterministic=True)
-            running = []
-            for i, action in zip(active, actions, strict=True):
-                obs[i], reward, terminated, truncated, info = self.eval_envs[i].step(action)
-                cost = cost_of(info)
-                ret[i], viol[i], dviol[i] = ret[i] + float(reward), viol[i] + cost, dviol[i] + disc * cost
-                if final and i == 0:
-                    rollout.append(_rollout_row(t, info))
-                if not (terminated or truncated):
-                    running.append(i)
-            active, disc, t = running, disc * gamma, t + 1
-        ev = Evaluation(ret=float(ret.mean()), violation=float(viol.mean()), discounted_violation=float(dviol.mean()))
+        ev, rollout = evaluate(self.model, self.eval_envs, float(getattr(self.model, "gamma", 0.99)), keep_rollout=final)
         self._cached = (self.acc.steps, ev)
         if rollout:
             self.ctx.save_artifact(ROLLOUT_FILE, "".join(json.dumps(r) + "\n" for r in rollout))
@@ -251,7 +210,8 @@ class SB3Solver:
         self.model.save(path / "model.zip")
         if self.off_policy:
             self.model.save_replay_buffer(path / "replay.pkl")
-        save_model(self.constraint_model, path / "constraint_model.pt")
+        if self.safety is not None:
+            self.safety.save(path)
         state = {"k": self.k, "target_steps": self.target_steps, "pretrained": self.pretrained,
                  "projected_steps": self.projected_steps, **self.acc.counters()}
         (path / "sb3_solver.json").write_text(json.dumps(state))
@@ -271,8 +231,8 @@ class SB3Solver:
         self.acc.violation_steps = state["violation_steps"]
         if self.proj is not None:
             self.proj.projected_steps = state.get("projected_steps", 0)
-        if self.proj is not None and self.pretrained:
-            self._restore_constraint_model(path / "constraint_model.pt")
+        if self.safety is not None and self.pretrained:
+            self.safety.load(path, self.acc)
         rng = pickle.loads((path / "rng.pkl").read_bytes())
         torch.set_rng_state(rng["torch"])
         np.random.set_state(rng["numpy"])
@@ -282,73 +242,9 @@ class SB3Solver:
             self.model.key = rng["jax_key"]
         self._cached = None
 
-    def _restore_constraint_model(self, weights: Path) -> None:
-        assert self.proj is not None
-        if self.opts.safety_model == "exact":
-            self.proj.model = _exact_model(self.acc.unwrapped, self.ctx.spec.env_id)
-            for proj in self.eval_projs:
-                proj.model = _exact_model(proj.unwrapped, self.ctx.spec.env_id)
-            return
-        obs_dim = int(np.prod(self.acc.observation_space.shape))
-        space = self.acc.action_space
-        act_dim = int(space.n) if isinstance(space, gym.spaces.Discrete) else int(np.prod(space.shape))
-        state = torch.load(weights)
-        m = state["net.4.weight"].shape[0] // (1 + act_dim)
-        self.constraint_model = LinearConstraintModel(obs_dim, act_dim, m)
-        self.constraint_model.load_state_dict(state)
-        self.proj.model = fn = self.constraint_model.as_fn()
-        for proj in self.eval_projs:
-            proj.model = fn
-
     def close(self) -> None:
         for env in self.eval_envs:
             env.close()
-
-
-def stack_observations(observations: list[Any]) -> Any:
-    """One batch for `predict` from single observations: an array, or a dict of arrays for Dict spaces."""
-    if isinstance(observations[0], dict):
-        return {key: np.stack([o[key] for o in observations]) for key in observations[0]}
-    return np.stack(observations)
-
-
-def _rollout_row(t: int, info: dict[str, Any]) -> dict[str, float]:
-    """One step of the final policy's first evaluation episode, for the report's state-trajectory figures."""
-    row = {"t": t, "constraint": float(np.max(info.get("constraint", 0.0))), "cost": cost_of(info)}
-    if "x_velocity" in info:
-        row["x_velocity"] = float(info["x_velocity"])
-    return row
-
-
-def _exact_model(base: gym.Env, env_id: str) -> Any:
-    """The env's own next-step constraint model at its current (exact, float64) state, for `safety_model = "exact"`."""
-    if not hasattr(base, "next_constraint_model"):
-        raise TypeError(f"safety_model = 'exact' needs an env with `next_constraint_model(state)`; {env_id} has none")
-
-    def fn(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        c, w = base.next_constraint_model()
-        return np.asarray(c, dtype=np.float64).reshape(-1), np.asarray(w, dtype=np.float64).reshape(np.size(c), -1)
-
-    return fn
-
-
-def _check_safety_options(opts: SuiteOptions, spec: RunSpec, env: gym.Env) -> None:
-    """Before training: the exact model exists on the env, the learned model's `safety_signal` is in its step() info."""
-    if opts.safety_model == "exact":
-        _exact_model(env.unwrapped, spec.env_id)
-        return
-    probe = gym.make(spec.env_id, **spec.env_kwargs)
-    try:
-        probe.reset(seed=spec.seed)
-        info = probe.step(probe.action_space.sample())[-1]
-    finally:
-        probe.close()
-    key = opts.safety_signal.removeprefix("-")
-    if key not in info:
-        numeric = sorted(k for k, v in info.items() if np.asarray(v).dtype.kind in "fiub")
-        raise ValueError(f"learner_kwargs `safety_signal` = {opts.safety_signal!r}: {spec.env_id}'s step() info has no "
-                         f"`{key}`.{did_you_mean(key, numeric)} Its numeric entries: {', '.join(numeric)} "
-                         f"(a leading '-' negates one, e.g. a margin that is > 0 when safe)")
 
 
 def _check_rollout(model: BaseAlgorithm, spec: RunSpec) -> None:

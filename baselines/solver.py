@@ -3,19 +3,19 @@
 from __future__ import annotations
 
 import importlib
-import inspect
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import gymnasium as gym
-from gymnasium.envs.registration import load_env_creator
 
 from suite.context import RunContext
-from suite.errors import RegistryError, did_you_mean
-from suite.spec import RunSpec
+from suite.spec import RunSpec, json_key
+
+if TYPE_CHECKING:
+    from baselines.multipliers import MultiplierRule
 
 
 @dataclass(frozen=True)
@@ -34,8 +34,9 @@ class InnerSolver(Protocol):
     train_violation: float
     train_violation_steps: int
 
-    def train(self, lam: float, rho: float, steps: int) -> None:
-        """Improve the policy on r + lam*Relu(g) - rho/2*Relu(g)^2 (`steps` env steps; exact solvers ignore it)."""
+    def train(self, rule: MultiplierRule, steps: int) -> MultiplierRule:
+        """Improve the policy on the surrogate r + lam*Relu(g) - rho/2*Relu(g)^2 of `rule` (`steps` env steps; exact
+        solvers ignore it) and return the rule as training left it (moved inside the learner where it does that)."""
 
     def evaluate(self) -> Evaluation:
         """Measure the current policy on the unshaped env."""
@@ -67,48 +68,19 @@ def make_solver(ctx: RunContext, env: gym.Env, safety_layer: bool = False) -> In
     return factory(ctx, env, safety_layer)
 
 
-_MAKE_OPTIONS = {"max_episode_steps", "disable_env_checker", "autoreset", "apply_api_compatibility"}
-
-
-def _check_env_id(spec: RunSpec) -> None:
-    """The env id is registered, its kwargs are options it takes; else the closest id or option and the valid ones."""
-    import envs
-
-    if spec.env_id not in gym.registry:
-        hint = did_you_mean(spec.env_id, gym.registry)
-        raise RegistryError(f"no env `{spec.env_id}`.{hint} The suite's: {', '.join(envs.ICRL_IDS)}; any other Gymnasium "
-                            f"id once registered (by a module given to --import).")
-    entry = gym.spec(spec.env_id).entry_point
-    params = inspect.signature(load_env_creator(entry) if isinstance(entry, str) else entry).parameters
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
-        return
-    valid = sorted((set(params) | _MAKE_OPTIONS) - {"self"})
-    for key in spec.env_kwargs:
-        if key not in valid:
-            raise RegistryError(f"env `{spec.env_id}` has no option `{key}` (in env_kwargs).{did_you_mean(key, valid)} "
-                                f"Valid: {', '.join(valid)}.")
+_CHECKED: set[str] = set()
+"""The solver settings (`json_key`s) whose build a pre-flight has seen succeed in this process."""
 
 
 def check_solver(spec: RunSpec, safety_layer: bool = False) -> None:
-    """Before any training: make the env of `spec`, step it once and build its inner solver, as a run would.
-
-    Raises on an unknown env or env option, an env whose step() reports no info["constraint"] / info["cost"], and
-    whatever the learner rejects (its name, its options, the env's action or observation space).
-    """
-    _check_env_id(spec)
+    """Before any training (after `suite.env_check.check_env`): build the run's inner solver as a run would, and
+    raise what the learner rejects (its name, its options, the env's action or observation space); each distinct
+    setting is built once per process, however many algorithms share it."""
+    key = json_key([spec.env_id, spec.env_kwargs, spec.learner, spec.learner_kwargs, spec.budget, safety_layer])
+    if key in _CHECKED:
+        return
+    env = gym.make(spec.env_id, **spec.env_kwargs)
     try:
-        env = gym.make(spec.env_id, **spec.env_kwargs)
-    except Exception as exc:
-        raise ValueError(f"env `{spec.env_id}` with env_kwargs {dict(spec.env_kwargs)} cannot be made: "
-                         f"{type(exc).__name__}: {exc}") from exc
-    try:
-        env.reset(seed=spec.seed)
-        info = env.step(env.action_space.sample())[-1]
-        missing = " nor ".join(f'info["{key}"]' for key in ("constraint", "cost") if key not in info)
-        if missing:
-            raise TypeError(f"env `{spec.env_id}` reports no {missing} from step(), so `{spec.algo}` cannot see the "
-                            f"constraint: return info[\"constraint\"] = h (<= 0 is safe) and info[\"cost\"] = max(h, 0) "
-                            f"from step(), as the icrl/ envs do")
         with tempfile.TemporaryDirectory() as tmp:
             solver = make_solver(RunContext(spec, Path(tmp) / "checkpoint"), env, safety_layer)
             close = getattr(solver, "close", None)
@@ -116,3 +88,10 @@ def check_solver(spec: RunSpec, safety_layer: bool = False) -> None:
                 close()
     finally:
         env.close()
+    _CHECKED.add(key)
+
+
+def check_any_algorithm(spec: RunSpec, algorithm: Any) -> None:
+    """The registry's default pre-flight, for an algorithm without a `check` of its own: its learner and options, as
+    the built-in inner solvers would take them (with a safety layer where its `safety_layer` is true)."""
+    check_solver(spec, bool(getattr(algorithm, "safety_layer", False)))

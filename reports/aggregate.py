@@ -1,14 +1,14 @@
 """Across envs: IQM of normalised convergence and training violation per algorithm family, and the probability
-of improvement of each AL-RL configuration over the Lagrangian baseline (rliable, stratified by env)."""
+of improvement of every configuration over the reference its preset names (rliable, stratified by env)."""
 
 from __future__ import annotations
+
+from collections.abc import Mapping
 
 import numpy as np
 import pandas as pd
 
 from reports.stats import POI_REPS, REPS, SEED, aggregate_iqm, probability_of_improvement
-
-BASELINE = "lagrangian"
 
 
 def normalised(runs: pd.DataFrame) -> pd.DataFrame:
@@ -36,21 +36,17 @@ def family_frame(runs: pd.DataFrame, reps: int = REPS, seed: int = SEED) -> pd.D
     return pd.DataFrame(rows)
 
 
-def _baseline(runs: pd.DataFrame) -> pd.Series:
-    """The Lagrangian runs started at λ0 = 0 (the baseline; those started elsewhere are AL-RL's λ0-matched controls,
-    compared pair by pair in claim C4, and would blur the pool)."""
-    started_at_zero = runs.params.map(lambda p: float(p.get("lam0", 0.0)) == 0.0)
-    return (runs.algo == BASELINE) & started_at_zero
-
-
-def improvement_frame(runs: pd.DataFrame, reps: int = POI_REPS, seed: int = SEED) -> pd.DataFrame:
-    """One row per (benchmark, AL-RL configuration label): P(it converges sooner than the Lagrangian) and P(it violates
-    less during training), averaged over the envs where both ran (the Lagrangian configurations started at λ0 = 0
-    pooled)."""
+def improvement_frame(runs: pd.DataFrame, references: Mapping[str, frozenset[str]], reps: int = POI_REPS,
+                      seed: int = SEED) -> pd.DataFrame:
+    """One row per (benchmark, configuration label) outside the benchmark's reference: P(it converges sooner than the
+    reference) and P(it violates less during training), averaged over the envs where both ran. `references` maps a
+    benchmark to its reference's run ids (the preset's `reference`, pooled per env); a benchmark without one is left
+    out."""
     done, rows = normalised(runs), []
     for bench, b in done.groupby("benchmark", sort=True):
-        base = {env: g for env, g in b[_baseline(b)].groupby("env_id")}
-        for config, g in b[b.algo == "al-rl"].groupby("config", sort=True):
+        is_ref = b.run_id.isin(references.get(bench, frozenset()))
+        base = {env: g for env, g in b[is_ref].groupby("env_id")}
+        for config, g in b[~is_ref].groupby("config", sort=True):
             envs = [env for env in g.env_id.unique() if env in base]
             if not envs:
                 continue
@@ -72,8 +68,8 @@ def _ci(point: float, lo: float, hi: float) -> str:
 
 FAMILY_COLUMNS = ["family", "envs", "configs", "runs", "normalised conv. IQM [95% CI]",
                   "normalised train violation IQM [95% CI]"]
-IMPROVEMENT_COLUMNS = ["AL-RL configuration", "envs", "P(converges sooner than lagrangian) [95% CI]",
-                       "P(less train violation than lagrangian) [95% CI]"]
+IMPROVEMENT_COLUMNS = ["configuration", "envs", "P(converges sooner than the reference) [95% CI]",
+                       "P(less train violation than the reference) [95% CI]"]
 
 
 def family_rows(frame: pd.DataFrame) -> list[list[str]]:

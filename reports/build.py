@@ -27,10 +27,10 @@ from reports.leaderboard import columns, display_rows, leaderboard
 from reports.notes import env_notes, failed_lines, undefined_envs
 from reports.provenance import benchmark_provenance, provenance_lines, report_provenance
 from reports.render import BenchmarkSection, EnvSection, Report, Table, html_page, markdown
-from reports.selection import STALE, mark_stale, preset_selection
+from reports.selection import STALE, Selection, mark_stale, preset_selection
 from reports.smoke import smoke_run_ids
 from reports.stats import POI_REPS, REPS, SEED
-from suite.errors import SpecError
+from suite.errors import SpecError, SuiteError
 from suite.store import ResultsStore, atomic_write
 from suite.tables import iterations_frame, runs_frame
 
@@ -169,6 +169,22 @@ def _benchmark_notes(runs: pd.DataFrame) -> list[tuple[str, str]]:
     return lines + failed_lines(runs)
 
 
+def _references(selection: Selection | None, benchmarks: Sequence[str]) -> dict[str, tuple[frozenset[str], str]]:
+    """Each benchmark's reference (run ids, label) from its preset: the selected one, or a shipped preset of that name
+    when the report covers the whole store (a preset that cannot be expanded then simply has none)."""
+    if selection is not None:
+        return {selection.benchmark: (selection.reference_ids, selection.reference_label)}
+    found = {}
+    for bench in benchmarks:
+        try:
+            sel = preset_selection(bench)
+        except SuiteError:
+            continue
+        if sel is not None and sel.reference_label:
+            found[bench] = (sel.reference_ids, sel.reference_label)
+    return found
+
+
 def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, all_runs: bool = False,
                  imports: Sequence[str] = ()) -> list[Path]:
     """Write `out/leaderboard.md`, `out/index.html` and `out/figures/*.png` for every benchmark in the store (or one).
@@ -200,7 +216,9 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, a
     curves, rollouts = curves_frame(store, runs, name), rollouts_frame(store, runs, name)
     # no aggregate from envs without a target (convergence undefined) or from budget-limited smoke runs
     targeted = runs[~runs.env_id.isin(undefined_envs(runs)) & ~runs.smoke]
-    families, improvements = aggregate.family_frame(targeted), aggregate.improvement_frame(targeted)
+    references = _references(selection, runs.benchmark.unique())
+    families = aggregate.family_frame(targeted)
+    improvements = aggregate.improvement_frame(targeted, {b: ids for b, (ids, _) in references.items()})
     figdir, taken, sections, figures = out / "figures", set(), [], []
     for bench, bboard in board.groupby("benchmark", sort=True):
         envs = []
@@ -230,7 +248,8 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, a
             improvements=Table(aggregate.IMPROVEMENT_COLUMNS,
                                aggregate.improvement_rows(improvements[improvements.benchmark == bench]
                                                           if len(improvements) else improvements)),
-            figures=extra, claims=Table(CLAIM_COLUMNS, claim_rows(bench_verdicts))))
+            figures=extra, claims=Table(CLAIM_COLUMNS, claim_rows(bench_verdicts)),
+            reference=references.get(bench, (frozenset(), ""))[1]))
     me = report_provenance()
     flags = (["--benchmark", benchmark] if benchmark else []) + (["--all-runs"] if all_runs else [])
     modules = [arg for module in imports for arg in ("--import", module)]

@@ -62,6 +62,15 @@ class BenchmarkSection:
     figures: list[Figure] = field(default_factory=list)
     claims: Table = field(default_factory=lambda: Table([], []))
     """The verdicts on claims C1..C5 (`reports.claims`), shown first in the benchmark's section."""
+    reference: str = ""
+    """The label of the preset's `reference`, which `improvements` compares against ("" when it names none)."""
+
+    @property
+    def improvement_caption(self) -> str:
+        if not self.reference:
+            return "The preset names no `reference`, so no configuration is compared against one."
+        return (f"Probability that each configuration beats the preset's reference, {self.reference} (pooled over its "
+                f"runs on each env); 0.5 is a tie.")
 
 
 @dataclass
@@ -108,7 +117,7 @@ def markdown(report: Report, out: Path) -> str:
             parts.append(_md_table(e.table))
             parts += [_md_figure(f, out) for f in e.figures]
         parts.append(f"\n### {md_escape(b.name)} — aggregate across envs\n\n{_md_table(b.families)}\n"
-                     f"Probability of improvement over the Lagrangian baseline:\n\n{_md_table(b.improvements)}")
+                     f"{md_escape(b.improvement_caption)}\n\n{_md_table(b.improvements)}")
         parts += [_md_figure(f, out) for f in b.figures]
     parts.append("\n## How these numbers were computed\n\n")
     parts += [f"- **{md_escape(k)}**: {md_escape(v)}\n" for k, v in report.method]

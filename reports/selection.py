@@ -16,10 +16,13 @@ STALE = " (not in preset)"
 
 @dataclass(frozen=True)
 class Selection:
-    """A preset's benchmark name and the run ids of its expansion (every algorithm resolved as `icrl-bench run` does)."""
+    """A preset's benchmark name, the run ids of its expansion (every algorithm resolved as `icrl-bench run` does),
+    and those of its `reference` (with the reference's label; empty when the preset names none)."""
 
     benchmark: str
     run_ids: frozenset[str]
+    reference_ids: frozenset[str] = frozenset()
+    reference_label: str = ""
 
 
 def preset_selection(name: str) -> Selection | None:
@@ -34,7 +37,10 @@ def preset_selection(name: str) -> Selection | None:
     except (KeyError, TypeError, ValueError) as exc:
         raise SpecError(f"preset `{name}` cannot be expanded to tell its runs from the store's others ({exc}); pass the "
                          f"`--import MODULE` that registers its algorithms, as for `icrl-bench run`") from exc
-    return Selection(preset.name, frozenset(s.run_id for s in specs))
+    ref = preset.reference
+    defaults = ALGORITHMS.get(ref["name"]).defaults if ref and ref["name"] in ALGORITHMS.names() else {}
+    return Selection(preset.name, frozenset(s.run_id for s in specs),
+                     frozenset(s.run_id for s in specs if preset.is_reference(s, defaults)), preset.reference_label)
 
 
 def mark_stale(frame: pd.DataFrame, current: frozenset[str]) -> pd.DataFrame:

@@ -7,10 +7,11 @@ a factory that raises) leaves out only the runs that need it, with the module an
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from suite.env_check import check_env
 from suite.errors import AlgorithmError, SpecError, did_you_mean
 from suite.registry import ALGORITHMS
 from suite.spec import Preset, RunSpec, json_key
@@ -51,6 +52,7 @@ def plan(preset: Preset, algos: Sequence[str] | None = None, envs: Sequence[str]
     left_out += broken.values()
     specs = [s for s in specs if s.algo not in broken]
     problems += _check_solvers(preset, specs, built)
+    problems += _check_reference(preset, specs)
     if problems:
         raise SpecError("\n".join(dict.fromkeys(problems)))
     return Plan(specs, left_out, duplicates)
@@ -96,21 +98,56 @@ def _build_algorithms(preset: Preset, specs: list[RunSpec]) -> tuple[dict[str, A
     return built, problems, broken
 
 
-def _check_solvers(preset: Preset, specs: list[RunSpec], built: dict[str, Any]) -> list[str]:
-    """Build the env and inner solver of each distinct setting once, for every algorithm alike (see `check_solver`);
-    an algorithm that asks for a safety layer (a true `safety_layer` attribute) is checked with one."""
-    from baselines.solver import check_solver
+def _check_reference(preset: Preset, specs: list[RunSpec]) -> list[str]:
+    """The preset's `reference` names an algorithm of the preset and matches some of its planned runs of that
+    algorithm (else its report would compare against nothing)."""
+    ref = preset.reference
+    if ref is None or not specs:
+        return []
+    names = preset.algorithms()
+    if ref["name"] not in names:
+        return [f"preset `{preset.name}`: reference `{ref['name']}` is no algorithm of the preset."
+                f"{did_you_mean(ref['name'], names)} Its algorithms: {', '.join(names)}."]
+    named = [spec for spec in specs if spec.algo == ref["name"]]  # none when --algo leaves the reference out
+    defaults = ALGORITHMS.get(ref["name"]).defaults
+    if named and not any(preset.is_reference(spec, defaults) for spec in named):
+        return [f"preset `{preset.name}`: reference `{preset.reference_label}` matches none of the preset's "
+                f"`{ref['name']}` runs; its params must be values those runs have"]
+    return []
 
-    problems, seen = [], set()
-    for spec in specs:
-        safety_layer = bool(getattr(built.get(json_key([spec.algo, spec.params])), "safety_layer", False))
-        key = json_key([spec.env_id, spec.env_kwargs, spec.learner, spec.learner_kwargs, spec.budget, safety_layer])
+
+def _check_solvers(preset: Preset, specs: list[RunSpec], built: dict[str, Any]) -> list[str]:
+    """Each distinct env setting made and stepped once (`check_env`), for every algorithm alike; then each algorithm's
+    `check(spec)` (the Algorithm protocol's optional pre-flight, else the registry's default) once per setting."""
+    problems: list[str] = []
+    seen: set[str] = set()
+    bad_envs: set[str] = set()
+
+    def ask(key: str, check: Callable[[], None], spec: RunSpec) -> bool:
+        """Run `check` once per `key`; False (and the problem said) when it raised."""
         if key in seen:
-            continue
+            return True
         seen.add(key)
         try:
-            check_solver(spec, safety_layer)
+            check()
         except Exception as exc:  # whatever the env or the learner rejects, said before any training
             ours = isinstance(exc, KeyError | TypeError | ValueError)
             problems.append(f"{preset.locate(spec)}: {exc if ours else f'{type(exc).__name__}: {exc}'}")
+            return False
+        return True
+
+    for spec in specs:
+        env_key = json_key([spec.env_id, spec.env_kwargs])
+        if env_key in bad_envs or not ask(env_key, lambda s=spec: check_env(s), spec):
+            bad_envs.add(env_key)  # the env itself is wrong: an algorithm's check would only repeat it
+            continue
+        algorithm = built.get(json_key([spec.algo, spec.params]))
+        if algorithm is None:
+            continue
+        run_key = json_key([spec.algo, spec.params, env_key, spec.learner, spec.learner_kwargs, spec.budget])
+        own, default = getattr(algorithm, "check", None), ALGORITHMS.default_check
+        if own is not None:
+            ask(run_key, lambda s=spec, c=own: c(s), spec)
+        elif default is not None:
+            ask(run_key, lambda s=spec, a=algorithm, d=default: d(s, a), spec)
     return problems

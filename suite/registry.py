@@ -16,25 +16,34 @@ from typing import Any, Protocol
 from suite.context import RunContext
 from suite.errors import AlgorithmError, ParameterError, RegistryError, did_you_mean, unknown
 from suite.records import IterationRecord
+from suite.spec import RunSpec
 
 ENTRY_POINT_GROUP = "icrl_bench.algorithms"
 __all__ = ["ALGORITHMS", "AlgorithmError", "ParameterError", "Registry", "RegistryError", "register"]
 
 
 class Algorithm(Protocol):
-    """What a registered factory returns: runs outer iterations and yields one record per iteration."""
+    """What a registered factory returns: runs outer iterations and yields one record per iteration.
+
+    It may also have `check(spec)`, the pre-flight `icrl-bench run` asks of it before anything trains (raise a
+    SuiteError, KeyError, TypeError or ValueError saying what does not fit); without one it gets the registry's
+    `default_check` (the built-in learners' check). The env itself is checked for every algorithm alike."""
 
     def run(self, ctx: RunContext) -> Iterator[IterationRecord]: ...
 
 
 @dataclass(frozen=True)
 class AlgorithmSpec:
-    """A registered algorithm: its factory, the defaults of the factory's keyword arguments and its summary."""
+    """A registered algorithm: its factory, the defaults of the factory's keyword arguments and its summary.
+
+    `added` names parameters added after runs of the algorithm were stored, whose default keeps its old behaviour:
+    at that default they stay out of a run's spec, so the stored runs keep their ids (a run id hashes the spec)."""
 
     name: str
     factory: Callable[..., Algorithm]
     defaults: Mapping[str, Any]
     summary: str
+    added: frozenset[str] = frozenset()
 
 
 class Registry:
@@ -44,9 +53,16 @@ class Registry:
         self._specs: dict[str, AlgorithmSpec] = {}
         self._group, self._builtin, self._loaded = group, builtin, False
         self.import_errors: dict[str, str] = {}  # module -> "Type: message" of each out-of-tree module that failed
+        self.default_check: Callable[[RunSpec, Algorithm], None] | None = None
+        """The pre-flight of an algorithm that has no `check(spec)` of its own: set by the built-in package (the inner
+        solver's build, with a safety layer where the algorithm's `safety_layer` is true), so the core names none."""
 
-    def register(self, name: str) -> Callable[[Callable[..., Algorithm]], Callable[..., Algorithm]]:
-        """Decorator: `@register("my-algo")` above a factory whose keyword arguments are its parameters."""
+    def register(self, name: str,
+                 added: tuple[str, ...] = ()) -> Callable[[Callable[..., Algorithm]], Callable[..., Algorithm]]:
+        """Decorator: `@register("my-algo")` above a factory whose keyword arguments are its parameters.
+
+        `added`: parameters new to an algorithm that has stored runs, whose default is the old behaviour (left out of
+        a spec at that default, so old runs keep their ids and nothing reruns)."""
 
         def deco(factory: Callable[..., Algorithm]) -> Callable[..., Algorithm]:
             if name in self._specs and self._specs[name].factory is not factory:
@@ -56,8 +72,10 @@ class Registry:
             if missing:
                 raise TypeError(f"`{name}`: every factory parameter needs a default, these have none: {missing}")
             defaults = {p.name: p.default for p in sig.parameters.values()}
+            if unknown_added := sorted(set(added) - set(defaults)):
+                raise TypeError(f"`{name}`: `added` names {unknown_added}, which are not parameters of the factory")
             summary = (inspect.getdoc(factory) or "").split("\n")[0]
-            self._specs[name] = AlgorithmSpec(name, factory, defaults, summary)
+            self._specs[name] = AlgorithmSpec(name, factory, defaults, summary, frozenset(added))
             return factory
 
         return deco
@@ -101,7 +119,8 @@ class Registry:
         return self._specs[name]
 
     def resolve(self, name: str, params: Mapping[str, Any]) -> dict[str, Any]:
-        """The factory's defaults overridden by `params`; unknown names and mistyped values are rejected."""
+        """The factory's defaults overridden by `params` (an `added` parameter at its default left out); unknown names
+        and mistyped values are rejected."""
         spec = self.get(name)
         valid = sorted(spec.defaults)
         wrong = [key for key in params if key not in spec.defaults]
@@ -119,7 +138,7 @@ class Registry:
                 kind = type(default).__name__
                 raise TypeError(f"`{name}`: parameter `{key}` takes {kind} (default {default!r}), got {value!r}")
         return {k: float(v) if isinstance(spec.defaults[k], float) and isinstance(v, int) else v
-                for k, v in {**spec.defaults, **params}.items()}
+                for k, v in {**spec.defaults, **params}.items() if not (k in spec.added and v == spec.defaults[k])}
 
     def make(self, name: str, **params: Any) -> Algorithm:
         """Build the algorithm `name` with `params` over its defaults.

@@ -7,7 +7,7 @@ import itertools
 import json
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -107,6 +107,22 @@ class Preset:
     origins: tuple[str, ...] = ()
     executor: str = "serial"
     """How `icrl-bench run` runs it unless --executor says otherwise: the long presets ask for `process`."""
+    reference: Mapping[str, Any] | None = None
+    """What the report's probability-of-improvement table compares every configuration against: an algorithm `name`
+    and the `params` its configurations must have (a parameter a run's spec leaves out counts as its default);
+    the matching configurations are pooled per env. None: no such table."""
+
+    def is_reference(self, spec: RunSpec, defaults: Mapping[str, Any]) -> bool:
+        """Whether `spec` is one of the reference's runs (`defaults`: the algorithm's parameter defaults)."""
+        ref = self.reference
+        return ref is not None and spec.algo == ref["name"] and all(
+            spec.params.get(key, defaults.get(key)) == value for key, value in ref.get("params", {}).items())
+
+    @property
+    def reference_label(self) -> str:
+        """`lagrangian lam0=0 dual_every=0`: the reference as the report names it ("" when there is none)."""
+        ref = self.reference
+        return " ".join([ref["name"], *(format_param(k, v) for k, v in sorted(ref.get("params", {}).items()))]) if ref else ""
 
     def algorithms(self) -> list[str]:
         """The algorithm names the preset uses."""
@@ -223,7 +239,8 @@ EXECUTORS = ("serial", "process", "ray")
 """The names of the executors (suite/executors.py builds them): a preset's `executor` and `run --executor` take these."""
 
 _KINDS = {str: "a string", int: "an integer", list: "an array", dict: "a table", bool: "true or false"}
-_TOP = {"description": str, "seeds": (int, list), "experiment": list, "include": list, "executor": str}
+_TOP = {"description": str, "seeds": (int, list), "experiment": list, "include": list, "executor": str, "reference": dict}
+_REFERENCE = {"name": str, "params": dict}
 _EXPERIMENT = {"env": str, "learner": str, "budget": dict, "env_kwargs": dict, "learner_kwargs": dict, "algo": list,
                "smoke": bool}
 _BUDGET = {"iterations": int, "steps_per_iter": int, "eval_episodes": int, "eval_every": int}
@@ -332,6 +349,8 @@ def load_preset(name_or_path: str, _including: tuple[str, ...] = ()) -> Preset:
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(f"{source}: not valid TOML: {exc}") from exc
     _check_table(data, _TOP, [], source)
+    if "reference" in data:
+        _check_table(data["reference"], _REFERENCE, ["name"], f"{source}, reference")
     experiments, origins = [], []
     for inc in data.get("include", []):
         if not isinstance(inc, str):
@@ -355,6 +374,7 @@ def load_preset(name_or_path: str, _including: tuple[str, ...] = ()) -> Preset:
         experiments=tuple(experiments),
         origins=tuple(origins),
         executor=_executor(data.get("executor", "serial"), source),
+        reference=data.get("reference"),
     )
 
 
@@ -395,7 +415,7 @@ def with_overrides(preset: Preset, sets: Sequence[str]) -> Preset:
                 exp[section] = {**exp.get(section, {}), key: value}
         _check_experiment(exp, f"preset `{preset.name}` with --set {' '.join(sets)}, [[experiment]] {i + 1}")
         experiments.append(exp)
-    return Preset(preset.name, preset.description, preset.seeds, tuple(experiments), preset.origins, preset.executor)
+    return replace(preset, experiments=tuple(experiments))
 
 
 def _executor(name: str, source: str) -> str:

@@ -210,13 +210,21 @@ def test_the_report_opens_on_claims_puts_exact_envs_first_and_smoke_last(tmp_pat
     assert "| lagrangian | 1 | 1 | 3 |" in aggregate  # the grid's 3 runs: the pendulum's smoke runs are left out
 
 
-def test_the_improvement_table_pools_only_lagrangians_started_at_zero():
+def test_the_improvement_table_compares_every_configuration_against_the_presets_reference():
     from reports.aggregate import improvement_frame
 
     rows = [_run("al-rl", {"rho0": 1.0, "c_rho": 1.0, "lr": 0.01, "lam0": 0.0}, s, 2.0, 1.0) for s in range(3)]
     rows += [_run("lagrangian", {"lr": 0.01, "lam0": 0.0}, s, 9.0, 9.0) for s in range(3)]
-    control = [_run("lagrangian", {"lr": 0.01, "lam0": -0.5}, s, 1.0, 0.5) for s in range(3)]  # faster than AL-RL
-    assert improvement_frame(pd.DataFrame(rows + control), reps=50).p_conv.tolist() == [1.0]
+    rows += [_run("lagrangian", {"lr": 0.01, "lam0": -0.5}, s, 1.0, 0.5) for s in range(3)]  # a control, not the reference
+    rows += [_run("pid-lagrangian", {"kp": 0.1, "ki": 0.01, "kd": 0.1}, s, 9.0, 12.0) for s in range(3)]  # any algorithm
+    frame = pd.DataFrame(rows).assign(run_id=[f"r{i}" for i in range(len(rows))])
+    reference = frozenset(frame.run_id[(frame.algo == "lagrangian") & (frame.params.map(lambda p: p.get("lam0") == 0))])
+    got = improvement_frame(frame, {"b": reference}, reps=50).set_index("config")
+    assert sorted(got.index) == ["al-rl c_rho=1 lam0=0 lr=0.01 rho0=1", "lagrangian lam0=-0.5 lr=0.01",
+                                 "pid-lagrangian kd=0.1 ki=0.01 kp=0.1"]  # every configuration but the reference's
+    assert got.p_conv.tolist() == [1.0, 1.0, 0.5]  # sooner, sooner, a tie
+    assert got.p_violation.tolist() == [1.0, 1.0, 0.0]
+    assert improvement_frame(frame, {}, reps=50).empty  # no reference: no table
 
 
 def test_an_al_rl_spec_without_rho0_takes_the_rho_its_first_record_ran_with():

@@ -2,16 +2,18 @@
 
 from suite.spec import load_preset
 
-FAMILIES = {"lagrangian", "al-rl", "reward-shaping", "unconstrained", "safety-layer"}
+FAMILIES = {"lagrangian", "al-rl", "reward-shaping", "unconstrained", "safety-layer", "pid-lagrangian"}
 
 
-def test_quick_runs_all_five_families_on_every_continuous_env_as_smoke_runs():
+def test_quick_runs_every_family_and_the_per_rollout_lagrangians_on_every_continuous_env_as_smoke_runs():
     quick = load_preset("quick")
     continuous = [exp for exp in quick.experiments if exp["env"] != "icrl/Grid-v0"]
     assert {exp["env"] for exp in continuous} == {"icrl/LinearSystem-v0", "icrl/ConstrainedPendulum-v1",
                                                   "icrl/ConstrainedHalfCheetah-v0", "icrl/ConstrainedHighway-v0"}
     for exp in continuous:
         assert {algo["name"] for algo in exp["algo"]} == FAMILIES, exp["env"]
+        in_learner = [a for a in exp["algo"] if {"dual_every", "every"} & set(a.get("params", {}))]
+        assert sorted(a["name"] for a in in_learner) == ["lagrangian", "pid-lagrangian"], exp["env"]  # per-rollout both
         assert exp.get("smoke") is True, exp["env"]
     assert not any(exp.get("smoke") for exp in quick.experiments if exp["env"] == "icrl/Grid-v0")
 

@@ -176,7 +176,8 @@ def test_deep_learner_store_gets_step_figures_and_steps_columns(tmp_path: Path) 
     assert r"conv. steps median \[95% CI\]" in text  # brackets escaped: they render as text on a code-hosting site
     assert "| 1 | al-rl rho0=0.5 | 3 | 1.0 | 1.0 | 2,000 | 2,000 |" in text
     assert "| 2 | lagrangian | 3 (3 censored) | > 3 | > 3 | > 4,000 | > 4,000 |" in text  # counted past their 4,000 steps
-    assert "| al-rl rho0=0.5 | 1 | 1.00 | 0.50 |" in text  # P(converges sooner than lagrangian) = 1; same training violation
+    # a benchmark of no preset names no reference, so nothing is compared against one (tests/test_claims.py: the table)
+    assert "The preset names no \\`reference\\`, so no configuration is compared against one." in text
 
 
 def test_solved_only_at_the_last_iteration_is_unconfirmed_and_censored_in_steps(tmp_path: Path) -> None:

@@ -10,6 +10,9 @@ import numpy as np
 import pytest
 
 import envs  # noqa: F401
+from baselines.learners import learner_setup
+from baselines.multipliers import Multipliers
+from baselines.safety import SafetyLayer
 from baselines.sb3_buffer import SurrogateReplayBuffer
 from baselines.sb3_solver import SB3Solver
 from suite.context import RunContext
@@ -26,7 +29,7 @@ def _trained(tmp_path: Path, learner: str, kwargs: dict, safety: bool) -> SB3Sol
                    budget=Budget(iterations=1, steps_per_iter=STEPS, eval_episodes=1))
     solver = SB3Solver(RunContext(spec=spec, checkpoint_dir=tmp_path / ("safe" if safety else "plain")), gym.make(LINEAR),
                        safety)
-    solver.train(0.0, 0.0, STEPS)
+    solver.train(Multipliers(lam=0.0, rho=0.0, dual_update=False), STEPS)
     solver.close()
     return solver
 
@@ -108,3 +111,44 @@ def test_safety_layer_run_differs_from_the_unconstrained_run_in_training_violati
     lines = projection_lines(runs_frame(store, "t"))
     assert [label for label, _ in lines] == ["safety layer"]  # the layer's effect is in the report, the others' not
     assert f"it changed {runs['safety-layer'].projected_steps:,.0f} training steps' actions (mean over 1 seeds)" in lines[0][1]
+
+
+def _layer(model: str, **kwargs) -> SafetyLayer:
+    _, opts, _ = learner_setup("TD3", {"safety_model": model, "safety_pretrain_steps": 300, "safety_epochs": 5, **kwargs},
+                               gym.make(LINEAR).action_space)
+    return SafetyLayer(opts, LINEAR)
+
+
+def test_the_safety_layer_is_one_object_attached_to_training_and_evaluation_envs(tmp_path):
+    """Exact model: unarmed until fitted; once fitted every attached env (attached before or after) projects with
+    its own state's exact model, here z_1' = z_2 + a <= 0 (z_2' does not depend on a), i.e. a <= -z_2."""
+    layer = _layer("exact")
+    train = layer.attach(gym.make(LINEAR))
+    train.reset(seed=0)
+    z2 = float(train.unwrapped.state[1])
+    unsafe = np.array([2.0], dtype=np.float32)  # the box's largest action: z_1' = z_2 + 2 > 0 from the start
+    assert z2 + 2.0 > 0
+    assert train.action(unsafe)[0] == 2.0  # not fitted yet: passed through
+    layer.fit(train, seed=0)
+    ev = layer.attach(gym.make(LINEAR))  # attached after the fit: armed at once
+    ev.reset(seed=1)
+    assert train.action(unsafe)[0] == pytest.approx(np.clip(-z2, -2.0, 2.0), abs=1e-6)
+    assert ev.action(unsafe)[0] == pytest.approx(np.clip(-float(ev.unwrapped.state[1]), -2.0, 2.0), abs=1e-6)
+    assert train.projected_steps == ev.projected_steps == 1
+
+
+def test_a_learned_safety_layer_fits_on_random_actions_and_loads_back_identically(tmp_path):
+    layer = _layer("learned", safety_signal="constraint")
+    train = layer.attach(gym.make(LINEAR))
+    layer.fit(train, seed=3)
+    assert layer.model is not None and layer.fitted
+    layer.save(tmp_path)
+    again = _layer("learned", safety_signal="constraint")
+    ev = again.attach(gym.make(LINEAR))
+    again.load(tmp_path, ev)
+    obs = train.reset(seed=7)[0]
+    ev.reset(seed=7)
+    proposal = np.array([1.5], dtype=np.float32)
+    assert np.array_equal(train.action(proposal), ev.action(proposal))  # the same weights, the same projection
+    c, w = layer._fn(obs)
+    assert c.shape == (1,) and w.shape == (1, 1)  # one constraint (h = max_i z_i), one action

@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 
 import envs  # noqa: F401
+from baselines.accounting import AccountingWrapper
 from baselines.learners import learner_class
+from baselines.multipliers import Multipliers
 from baselines.projection import project
 from baselines.sb3_buffer import SurrogateReplayBuffer
-from baselines.sb3_solver import AccountingWrapper, SB3Solver
+from baselines.sb3_solver import SB3Solver
 from suite.context import RunContext
 from suite.spec import Budget, RunSpec
 
@@ -65,13 +67,13 @@ def _solver(tmp_path: Path, learner: str, kwargs: dict, safety: bool = False) ->
 def test_warm_up_and_pretraining_steps_are_training_steps(tmp_path):
     tiny = {"learning_starts": 1000, "batch_size": 8, "policy_kwargs": {"net_arch": [8]}}
     s = _solver(tmp_path, "SAC", tiny)
-    s.train(-1.0, 1.0, 120)  # all random warm-up steps (learning_starts > steps)
+    s.train(Multipliers(lam=-1.0, rho=1.0, dual_update=False), 120)  # all random warm-up steps (learning_starts > steps)
     buf = s.model.replay_buffer
     assert s.env_steps == buf.pos == 120
     assert s.train_violation == pytest.approx(buf.costs[:120].sum(), rel=1e-5)
     assert s.train_violation_steps == int((buf.costs[:120] > 0).sum()) > 0
     s2 = _solver(tmp_path, "SAC", {**tiny, "safety_pretrain_steps": 50, "safety_epochs": 2}, safety=True)
-    s2.train(0.0, 0.0, 120)
+    s2.train(Multipliers(lam=0.0, rho=0.0, dual_update=False), 120)
     assert s2.env_steps == 120 and s2.model.replay_buffer.pos == 70  # 50 random pre-training steps + 70 RL steps
     assert s2.train_violation >= s2.model.replay_buffer.costs[:70].sum()
 
@@ -93,9 +95,9 @@ def test_projection_is_dalals_closed_form():
 def test_exact_safety_layer_on_the_linear_system(tmp_path):
     s = _solver(tmp_path, "TD3", {"learning_starts": 10, "batch_size": 8, "policy_kwargs": {"net_arch": [8]},
                                   "safety_model": "exact"}, safety=True)
-    s.train(0.0, 0.0, 40)
+    s.train(Multipliers(lam=0.0, rho=0.0, dual_update=False), 40)
     assert s.env_steps == 40  # the exact model needs no pre-training steps
-    proj = s.eval_projs[0]
+    proj = s.eval_envs[0]  # an evaluation env, behind the same safety layer
     proj.reset(seed=0)  # z0 = (-1, -1.5): z'_1 = z_2 + a, so a = 2 would give z'_1 = 0.5
     _, _, _, _, info = proj.step(np.array([2.0], np.float32))
     assert proj.unwrapped.state[0] == pytest.approx(0.0, abs=1e-6) and info["cost"] == pytest.approx(0.0, abs=1e-6)
@@ -117,7 +119,7 @@ def test_a_pickled_buffer_keeps_only_its_filled_part_and_restores_exactly():
 
 
 def test_evaluation_batches_array_and_dict_observations():
-    from baselines.sb3_solver import stack_observations
+    from baselines.evaluation import stack_observations
 
     assert stack_observations([np.zeros(3), np.ones(3)]).shape == (2, 3)
     batch = stack_observations([{"a": np.zeros(2), "b": np.zeros((1, 4))}, {"a": np.ones(2), "b": np.ones((1, 4))}])

@@ -13,6 +13,10 @@ CASES = [
     ("al-rl", {"rho0": 1.0, "c_rho": 1.5, "lr": 0.01}, "SAC", {**TINY, "learning_starts": 60, "buffer_size": 1000}),
     ("safety-layer", {}, "DDPG", {**TINY, "learning_starts": 30, "action_noise": "normal"}),
     ("lagrangian", {"lr": 0.01}, "PPO", {**TINY, "n_steps": 40, "n_epochs": 2}),
+    # in-learner rules: a dual step every 40 training steps, from the episodes that ended in the window
+    ("lagrangian", {"lr": 0.5, "dual_every": 40}, "PPO", {**TINY, "n_steps": 40, "n_epochs": 2}),
+    ("pid-lagrangian", {"kp": 0.1, "ki": 0.05, "kd": 0.1, "every": 40}, "SAC",
+     {**TINY, "learning_starts": 60, "buffer_size": 1000}),
 ]
 
 
@@ -33,7 +37,10 @@ def _strip(rows: list[dict]) -> list[dict]:
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
 
 
-@pytest.mark.parametrize(("algo", "params", "learner", "kwargs"), CASES, ids=[c[2] + "-" + c[0] for c in CASES])
+IDS = [c[2] + "-" + c[0] + ("-in-learner" if {"every", "dual_every"} & set(c[1]) else "") for c in CASES]
+
+
+@pytest.mark.parametrize(("algo", "params", "learner", "kwargs"), CASES, ids=IDS)
 def test_resumed_run_matches_uninterrupted_run(tmp_path, algo, params, learner, kwargs):
     spec = _spec(algo, params, learner, kwargs)
     whole, broken = ResultsStore(tmp_path / "whole"), ResultsStore(tmp_path / "broken")

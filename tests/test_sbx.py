@@ -15,7 +15,7 @@ import pytest
 
 import envs  # noqa: F401
 from baselines.learners import jax_environment, learner_class, learner_names, sbx_installed
-from baselines.multipliers import surrogate
+from baselines.multipliers import Multipliers, surrogate
 from baselines.sb3_solver import SB3Solver
 from suite.context import RunContext
 from suite.execution import execute
@@ -134,7 +134,7 @@ def test_surrogate_reaches_sbx_training(tmp_path):
         return train(*args)
 
     buffer.sample, solver.model._train = spy_sample, spy_train
-    solver.train(-50.0, 0.0, 120)
+    solver.train(Multipliers(lam=-50.0, rho=0.0, dual_update=False), 120)
     assert seen, "SBX never trained"
     rewards = seen[-1]
     np.testing.assert_array_equal(rewards, spy_sample.last.rewards.numpy().ravel())

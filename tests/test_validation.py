@@ -182,7 +182,8 @@ def test_every_mistake_is_listed_at_once(tmp_path, finished, capsys):
 
 PRESETS = [
     ("seeds = 1\n[[experiment]\nenv = 1\n", "not valid TOML: Expected ']]' at the end of an array declaration (at line 2, "),
-    ("seed = 1\n", "unknown key `seed`. Did you mean `seeds`? Valid: description, executor, experiment, include, seeds."),
+    ("seed = 1\n", "unknown key `seed`. Did you mean `seeds`? Valid: description, executor, experiment, include, reference, "
+                   "seeds."),
     (_grid(experiment="budgets = {}"), "[[experiment]] 1: unknown key `budgets`. Did you mean `budget`? Valid: algo, budget,"),
     (_grid(experiment="smok = true"), "unknown key `smok`. Did you mean `smoke`? Valid: algo, budget, env, env_kwargs, "
                                       "learner, learner_kwargs, smoke."),
@@ -404,3 +405,28 @@ def test_a_run_named_twice_runs_once_and_says_so(tmp_path, capsys):
     assert main(["run", str(path), "--results", str(tmp_path / "results"), "--quiet"]) == 0
     err = capsys.readouterr().err
     assert "mine: 2 runs" in err and "done 2, skipped (already done) 0" in err and "it runs once" in err
+
+
+# the preset's reference (what the report's probability-of-improvement table compares against)
+
+
+@pytest.mark.parametrize(("reference", "said"), [
+    ('{ name = "lagrangan" }', "reference `lagrangan` is no algorithm of the preset. Did you mean `lagrangian`?"),
+    ('{ name = "lagrangian", params = { lam0 = -2.0 } }',
+     "reference `lagrangian lam0=-2` matches none of the preset's `lagrangian` runs"),
+    ('{ name = "lagrangian", colour = "red" }', "reference: unknown key `colour`"),
+])
+def test_a_reference_that_names_no_run_is_refused(tmp_path, finished, capsys, reference, said):
+    body = _grid('name = "lagrangian"', top=f"seeds = 1\nreference = {reference}")
+    assert said in _refused(finished, ["run", str(_preset(tmp_path, body))], capsys)
+
+
+def test_a_reference_matches_with_the_defaults_a_spec_leaves_out(tmp_path):
+    body = _grid('name = "lagrangian"\ngrid = { dual_every = [0, 10] }',
+                 top='seeds = 1\nreference = { name = "lagrangian", params = { dual_every = 0, lam0 = 0.0 } }')
+    preset = load_preset(str(_preset(tmp_path, body)))
+    defaults = ALGORITHMS.get("lagrangian").defaults
+    specs = preset.expand(resolve=ALGORITHMS.resolve)
+    assert [preset.is_reference(s, defaults) for s in specs] == [True, False]
+    assert "dual_every" not in specs[0].params  # at its default: left out of the spec (and of the run id)
+    assert preset.reference_label == "lagrangian dual_every=0 lam0=0"

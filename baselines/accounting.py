@@ -1,0 +1,63 @@
+"""The training env's account: every step's Relu(g) (the training violation a benchmark reports), the surrogate
+reward for learners that see it as their reward, and each episode's costs for rules that move inside the learner."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from baselines.multipliers import TrainingCosts, surrogate
+from baselines.sb3_buffer import cost_of
+
+
+class AccountingWrapper(gym.Wrapper):
+    """Counts every training step and its Relu(g); with `shape_reward`, the reward becomes the current surrogate.
+    Each training episode's sum_t gamma^t Relu(g) and sum_t Relu(g) are kept when it ends, for in-learner rules."""
+
+    def __init__(self, env: gym.Env, shape_reward: bool) -> None:
+        super().__init__(env)
+        self.shape_reward, self.gamma = shape_reward, 0.99  # the solver sets its learner's gamma
+        self.lam, self.rho = 0.0, 0.0
+        self.steps, self.violation, self.violation_steps = 0, 0.0, 0
+        self.window = [0, 0.0, 0.0]  # steps, sum of r, sum of the surrogate since the learner log last took them
+        self.episode = [1.0, 0.0, 0.0]  # gamma^t, discounted and plain violation of the running episode
+        self.ended: list[tuple[float, float]] = []  # (discounted, plain) violation of each episode ended since taken
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        self.episode = [1.0, 0.0, 0.0]
+        return self.env.reset(**kwargs)
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        cost = cost_of(info)
+        self.steps += 1
+        self.violation += cost
+        self.violation_steps += cost > 0
+        shaped = surrogate(float(reward), cost, self.lam, self.rho)
+        self.window[0] += 1
+        self.window[1] += float(reward)
+        self.window[2] += shaped
+        disc, dviol, viol = self.episode
+        self.episode = [disc * self.gamma, dviol + disc * cost, viol + cost]
+        if terminated or truncated:
+            self.ended.append((self.episode[1], self.episode[2]))
+        return obs, shaped if self.shape_reward else reward, terminated, truncated, info
+
+    def take_ended(self) -> TrainingCosts | None:
+        """The mean costs of the training episodes ended since the last call (None when none ended); clears them."""
+        ended, self.ended = self.ended, []
+        if not ended:
+            return None
+        return TrainingCosts(discounted_violation=float(np.mean([d for d, _ in ended])),
+                             violation=float(np.mean([v for _, v in ended])), episodes=len(ended))
+
+    def take_window(self) -> tuple[float, float]:
+        """Mean task reward and mean surrogate of the training steps since the last call (NaN when there were none)."""
+        n, r, s = self.window
+        self.window = [0, 0.0, 0.0]
+        return (r / n, s / n) if n else (float("nan"), float("nan"))
+
+    def counters(self) -> dict[str, Any]:
+        return {"steps": self.steps, "violation": self.violation, "violation_steps": self.violation_steps}
