@@ -8,8 +8,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from baselines.multipliers import TrainingCosts, surrogate
-from baselines.sb3_buffer import cost_of
+from icrl_bench.baselines.multipliers import TrainingCosts, surrogate
+from icrl_bench.baselines.sb3_buffer import cost_of
 
 
 class AccountingWrapper(gym.Wrapper):

@@ -9,9 +9,9 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from baselines.sb3_buffer import cost_of
-from baselines.solver import Evaluation
-from envs.targets import eval_seed
+from icrl_bench.baselines.sb3_buffer import cost_of
+from icrl_bench.baselines.solver import Evaluation
+from icrl_bench.envs.targets import eval_seed
 
 
 def evaluate(model: BaseAlgorithm, envs: list[gym.Env], gamma: float,

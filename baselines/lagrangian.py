@@ -1,9 +1,9 @@
 """The classical Lagrangian dual method: Algorithm 1 with rho0 = 0, started at the multiplier lam0."""
 
-from baselines.multipliers import Multipliers
-from baselines.outer_loop import MultiplierMethod
-from suite.errors import check_range
-from suite.registry import register
+from icrl_bench.baselines.multipliers import Multipliers
+from icrl_bench.baselines.outer_loop import MultiplierMethod
+from icrl_bench.suite.errors import check_range
+from icrl_bench.suite.registry import register
 
 
 @register("lagrangian", added=("dual_every",))

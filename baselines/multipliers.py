@@ -9,8 +9,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from baselines.solver import Evaluation
-from suite.errors import check_range
+from icrl_bench.baselines.solver import Evaluation
+from icrl_bench.suite.errors import check_range
 
 
 def surrogate(reward: np.ndarray | float, cost: np.ndarray | float, lam: float, rho: float) -> np.ndarray | float:

@@ -12,14 +12,14 @@ from pathlib import Path
 
 import gymnasium as gym
 
-import envs  # noqa: F401  (registers the icrl/ ids)
-from baselines.multipliers import MultiplierRule, update_every
-from baselines.solver import InnerSolver, check_solver, make_solver
-from envs.targets import Target, target_of
-from suite.context import RunContext
-from suite.errors import SpecError
-from suite.records import IterationRecord
-from suite.spec import RunSpec, divisor_below
+from icrl_bench import envs  # noqa: F401  (registers the icrl/ ids)
+from icrl_bench.baselines.multipliers import MultiplierRule, update_every
+from icrl_bench.baselines.solver import InnerSolver, check_solver, make_solver
+from icrl_bench.envs.targets import Target, target_of
+from icrl_bench.suite.context import RunContext
+from icrl_bench.suite.errors import SpecError
+from icrl_bench.suite.records import IterationRecord
+from icrl_bench.suite.spec import RunSpec, divisor_below
 
 
 @dataclass

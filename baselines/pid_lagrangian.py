@@ -8,11 +8,11 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
-from baselines.multipliers import TrainingCosts
-from baselines.outer_loop import MultiplierMethod
-from baselines.solver import Evaluation
-from suite.errors import check_range
-from suite.registry import register
+from icrl_bench.baselines.multipliers import TrainingCosts
+from icrl_bench.baselines.outer_loop import MultiplierMethod
+from icrl_bench.baselines.solver import Evaluation
+from icrl_bench.suite.errors import check_range
+from icrl_bench.suite.registry import register
 
 
 @dataclass(frozen=True)

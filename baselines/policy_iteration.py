@@ -8,10 +8,10 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from baselines.multipliers import MultiplierRule, surrogate, update_every
-from baselines.solver import Evaluation
-from envs.tabular import TabularModel
-from suite.context import RunContext
+from icrl_bench.baselines.multipliers import MultiplierRule, surrogate, update_every
+from icrl_bench.baselines.solver import Evaluation
+from icrl_bench.envs.tabular import TabularModel
+from icrl_bench.suite.context import RunContext
 
 
 def policy_iteration(model: TabularModel, reward: np.ndarray, policy: np.ndarray, max_iter: int = 1000) -> np.ndarray:

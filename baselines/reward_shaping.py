@@ -1,9 +1,9 @@
 """Fixed-penalty reward shaping: r - c*Relu(g), no dual update."""
 
-from baselines.multipliers import Multipliers
-from baselines.outer_loop import MultiplierMethod
-from suite.errors import check_range
-from suite.registry import register
+from icrl_bench.baselines.multipliers import Multipliers
+from icrl_bench.baselines.outer_loop import MultiplierMethod
+from icrl_bench.suite.errors import check_range
+from icrl_bench.suite.registry import register
 
 
 @register("reward-shaping")

@@ -10,10 +10,10 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from baselines.learners import SuiteOptions
-from baselines.projection import LinearConstraintModel, ModelFn, ProjectionWrapper, collect_random, save_model
-from suite.errors import did_you_mean
-from suite.spec import RunSpec
+from icrl_bench.baselines.learners import SuiteOptions
+from icrl_bench.baselines.projection import LinearConstraintModel, ModelFn, ProjectionWrapper, collect_random, save_model
+from icrl_bench.suite.errors import did_you_mean
+from icrl_bench.suite.spec import RunSpec
 
 WEIGHTS = "constraint_model.pt"
 

@@ -4,9 +4,9 @@ Tabular envs: a shield from the known model replaces an action whose successor i
 nearest safe one. Continuous envs: a projection after Dalal et al. (2018).
 """
 
-from baselines.multipliers import Multipliers
-from baselines.outer_loop import MultiplierMethod
-from suite.registry import register
+from icrl_bench.baselines.multipliers import Multipliers
+from icrl_bench.baselines.outer_loop import MultiplierMethod
+from icrl_bench.suite.registry import register
 
 
 @register("safety-layer")

@@ -10,7 +10,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-from baselines.multipliers import surrogate
+from icrl_bench.baselines.multipliers import surrogate
 
 
 def cost_of(info: dict[str, Any]) -> float:

@@ -30,17 +30,17 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from baselines.accounting import AccountingWrapper
-from baselines.evaluation import evaluate
-from baselines.learners import learner_setup
-from baselines.multipliers import MultiplierRule, Multipliers, update_every
-from baselines.projection import ProjectionWrapper
-from baselines.safety import SafetyLayer
-from baselines.sb3_buffer import SurrogateReplayBuffer
-from baselines.solver import Evaluation
-from suite.context import RunContext
-from suite.spec import RunSpec, divisor_below
-from suite.store import ROLLOUT_FILE
+from icrl_bench.baselines.accounting import AccountingWrapper
+from icrl_bench.baselines.evaluation import evaluate
+from icrl_bench.baselines.learners import learner_setup
+from icrl_bench.baselines.multipliers import MultiplierRule, Multipliers, update_every
+from icrl_bench.baselines.projection import ProjectionWrapper
+from icrl_bench.baselines.safety import SafetyLayer
+from icrl_bench.baselines.sb3_buffer import SurrogateReplayBuffer
+from icrl_bench.baselines.solver import Evaluation
+from icrl_bench.suite.context import RunContext
+from icrl_bench.suite.spec import RunSpec, divisor_below
+from icrl_bench.suite.store import ROLLOUT_FILE
 
 
 class _CurveCallback(BaseCallback):

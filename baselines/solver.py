@@ -11,11 +11,11 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import gymnasium as gym
 
-from suite.context import RunContext
-from suite.spec import RunSpec, json_key
+from icrl_bench.suite.context import RunContext
+from icrl_bench.suite.spec import RunSpec, json_key
 
 if TYPE_CHECKING:
-    from baselines.multipliers import MultiplierRule
+    from icrl_bench.baselines.multipliers import MultiplierRule
 
 
 @dataclass(frozen=True)
@@ -55,9 +55,9 @@ SolverFactory = Callable[[RunContext, gym.Env, bool], InnerSolver]
 
 # learner name -> "module:function" building the solver; the module is imported only when used.
 _SOLVERS: dict[str, str] = {
-    "policy-iteration": "baselines.policy_iteration:make_solver",
+    "policy-iteration": "icrl_bench.baselines.policy_iteration:make_solver",
 }
-_SB3_FALLBACK = "baselines.sb3_solver:make_solver"
+_SB3_FALLBACK = "icrl_bench.baselines.sb3_solver:make_solver"
 
 
 def make_solver(ctx: RunContext, env: gym.Env, safety_layer: bool = False) -> InnerSolver:

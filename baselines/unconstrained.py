@@ -1,8 +1,8 @@
 """The learner on the task reward alone: the return ceiling and the violation it costs."""
 
-from baselines.multipliers import Multipliers
-from baselines.outer_loop import MultiplierMethod
-from suite.registry import register
+from icrl_bench.baselines.multipliers import Multipliers
+from icrl_bench.baselines.outer_loop import MultiplierMethod
+from icrl_bench.suite.registry import register
 
 
 @register("unconstrained")

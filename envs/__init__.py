@@ -7,21 +7,22 @@ constraint or start distribution change (the old id stays registered as it was).
 
 from gymnasium.envs.registration import register, registry
 
-from envs.targets import Target, target_of
+from icrl_bench.envs.targets import Target, target_of
 
 __all__ = ["Target", "target_of", "ICRL_IDS"]
 
 _ENVS = {
-    "icrl/Grid-v0": dict(entry_point="envs.grid:GridEnv", max_episode_steps=100),
-    "icrl/LinearSystem-v0": dict(entry_point="envs.linear_system:LinearSystemEnv", max_episode_steps=50),
-    "icrl/ConstrainedPendulum-v1": dict(entry_point="envs.pendulum:ConstrainedPendulumEnv", max_episode_steps=200),
-    "icrl/ConstrainedHalfCheetah-v0": dict(entry_point="envs.half_cheetah:ConstrainedHalfCheetahEnv", max_episode_steps=1000),
-    "icrl/ConstrainedHighway-v0": dict(entry_point="envs.highway:ConstrainedHighwayEnv", max_episode_steps=30),
+    "icrl/Grid-v0": dict(entry_point="icrl_bench.envs.grid:GridEnv", max_episode_steps=100),
+    "icrl/LinearSystem-v0": dict(entry_point="icrl_bench.envs.linear_system:LinearSystemEnv", max_episode_steps=50),
+    "icrl/ConstrainedPendulum-v1": dict(entry_point="icrl_bench.envs.pendulum:ConstrainedPendulumEnv", max_episode_steps=200),
+    "icrl/ConstrainedHalfCheetah-v0": dict(entry_point="icrl_bench.envs.half_cheetah:ConstrainedHalfCheetahEnv",
+                                           max_episode_steps=1000),
+    "icrl/ConstrainedHighway-v0": dict(entry_point="icrl_bench.envs.highway:ConstrainedHighwayEnv", max_episode_steps=30),
 }
 
 _SUPERSEDED = {
     # v0 started from Pendulum-v1's uniform starts, a quarter of them inside the obstacle; v1 starts feasible by default
-    "icrl/ConstrainedPendulum-v0": dict(entry_point="envs.pendulum:ConstrainedPendulumEnv", max_episode_steps=200,
+    "icrl/ConstrainedPendulum-v0": dict(entry_point="icrl_bench.envs.pendulum:ConstrainedPendulumEnv", max_episode_steps=200,
                                         kwargs={"start": "uniform"}),
 }
 """Earlier versions, still made exactly as they were (their target is today's for those starts), but not listed."""

@@ -13,8 +13,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from envs.tabular import LPSolution, TabularModel
-from envs.targets import Target
+from icrl_bench.envs.tabular import LPSolution, TabularModel
+from icrl_bench.envs.targets import Target
 
 ACTIONS = ("stay", "up", "down", "left", "right")
 _MOVES = ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1))

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 
-from envs.targets import Target
+from icrl_bench.envs.targets import Target
 
 VELOCITY_LIMIT = 1.0
 EPISODE_STEPS = 1000

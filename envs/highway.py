@@ -27,8 +27,8 @@ from highway_env.envs.highway_env import HighwayEnvFast  # noqa: E402
 from highway_env.road.lane import AbstractLane  # noqa: E402
 from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 
-from envs.tabular import TabularModel  # noqa: E402
-from envs.targets import Target, score_policy  # noqa: E402
+from icrl_bench.envs.tabular import TabularModel  # noqa: E402
+from icrl_bench.envs.targets import Target, score_policy  # noqa: E402
 
 TAU_MIN = 1.0
 """Minimum time headway [s]: below the 1.5 s that highway-env's IDM traffic keeps, inside ISO 15622's 0.8-2.2 s."""
@@ -200,7 +200,8 @@ class ConstrainedHighwayEnv(FastHighwayEnv):
     @property
     def target(self) -> Target:
         return Target(REFERENCE_RETURN - RETURN_SLACK * abs(REFERENCE_RETURN), REFERENCE_VIOLATION + VIOLATION_SLACK,
-                      f"measured reference run: `python -m envs.highway` (the headway-keeping rule `reference_action`, "
+                      f"measured reference run: `python -m icrl_bench.envs.highway` (the headway-keeping rule "
+                      f"`reference_action`, "
                       f"the first {REFERENCE_EPISODES} evaluation starts: mean return {REFERENCE_RETURN}, mean violation "
                       f"{REFERENCE_VIOLATION}), return within {RETURN_SLACK:.0%}, violation + {VIOLATION_SLACK}")
 

@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 import scipy.linalg
 
-from envs.targets import Target
+from icrl_bench.envs.targets import Target
 
 HORIZON = 50
 """Episode length; must equal the registered max_episode_steps (a test checks it)."""

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
-from envs.targets import Target, score_policy
+from icrl_bench.envs.targets import Target, score_policy
 
 OBSTACLE = (math.pi / 2, math.pi)
 """The obstacle arc [low, high] in normalised angle (radians)."""
@@ -146,7 +146,8 @@ class ConstrainedPendulumEnv(PendulumEnv):
                   "avoidable" if self.start == "feasible" else "not every start is feasible: the reference's own "
                   "violation (it leaves the obstacle fast where entering is unavoidable; no proof that less is possible)")
         return Target(ret - RETURN_SLACK * abs(ret), tolerance,
-                      f"measured reference run: `python -m envs.pendulum` (the obstacle-aware controller `reference_action` "
+                      f"measured reference run: `python -m icrl_bench.envs.pendulum` (the obstacle-aware controller "
+                      f"`reference_action` "
                       f"on the first {REFERENCE_EPISODES} evaluation starts, start = {self.start}, cost = {self.cost}: mean "
                       f"return {ret}, mean violation {violation}), return within {RETURN_SLACK:.0%}; violation tolerance "
                       f"{tolerance}: {reason}")

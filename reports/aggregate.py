@@ -8,7 +8,7 @@ from collections.abc import Mapping
 import numpy as np
 import pandas as pd
 
-from reports.stats import POI_REPS, REPS, SEED, aggregate_iqm, probability_of_improvement
+from icrl_bench.reports.stats import POI_REPS, REPS, SEED, aggregate_iqm, probability_of_improvement
 
 
 def normalised(runs: pd.DataFrame) -> pd.DataFrame:

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from reports import aggregate
-from reports.claims import CLAIM_COLUMNS, claim_rows, claims_frame, conclusive_envs
-from reports.data import curves_frame, rollouts_frame, total_env_steps
-from reports.figures import (
+from icrl_bench.reports import aggregate
+from icrl_bench.reports.claims import CLAIM_COLUMNS, claim_rows, claims_frame, conclusive_envs
+from icrl_bench.reports.data import curves_frame, rollouts_frame, total_env_steps
+from icrl_bench.reports.figures import (
     Figure,
     Focus,
     focus,
@@ -23,16 +23,16 @@ from reports.figures import (
     step_figures,
     velocity_figure,
 )
-from reports.leaderboard import columns, display_rows, leaderboard
-from reports.notes import env_notes, failed_lines, undefined_envs
-from reports.provenance import benchmark_provenance, provenance_lines, report_provenance
-from reports.render import BenchmarkSection, EnvSection, Report, Table, html_page, markdown
-from reports.selection import STALE, Selection, mark_stale, preset_selection
-from reports.smoke import smoke_run_ids
-from reports.stats import POI_REPS, REPS, SEED
-from suite.errors import SpecError, SuiteError
-from suite.store import ResultsStore, atomic_write
-from suite.tables import iterations_frame, runs_frame
+from icrl_bench.reports.leaderboard import columns, display_rows, leaderboard
+from icrl_bench.reports.notes import env_notes, failed_lines, undefined_envs
+from icrl_bench.reports.provenance import benchmark_provenance, provenance_lines, report_provenance
+from icrl_bench.reports.render import BenchmarkSection, EnvSection, Report, Table, html_page, markdown
+from icrl_bench.reports.selection import STALE, Selection, mark_stale, preset_selection
+from icrl_bench.reports.smoke import smoke_run_ids
+from icrl_bench.reports.stats import POI_REPS, REPS, SEED
+from icrl_bench.suite.errors import SpecError, SuiteError
+from icrl_bench.suite.store import ResultsStore, atomic_write
+from icrl_bench.suite.tables import iterations_frame, runs_frame
 
 METHOD = [
     ("configuration", "one row is one configuration: everything in the run spec except the seed (benchmark, algorithm "
@@ -82,9 +82,9 @@ METHOD = [
                               f"violation = training violation / the largest of any run on that env. IQM over every run "
                               f"of a family pooled over envs, bootstrap stratified by env ({REPS:,} resamples). "
                               f"Probability of improvement (rliable): P(X better than Y) on each env, the Mann-Whitney "
-                              f"U statistic / (n_X n_Y), averaged over the envs where both ran, with X an AL-RL "
-                              f"configuration and Y every Lagrangian run started at λ0 = 0 (the λ0-matched controls "
-                              f"are claim C4's; {POI_REPS:,} resamples)."),
+                              f"U statistic / (n_X n_Y), averaged over the envs where both ran, with X each "
+                              f"configuration and Y the runs of the preset's `reference` pooled per env (no table "
+                              f"when the preset names none; {POI_REPS:,} resamples)."),
     ("claims", "computed from the runs, per benchmark and env, never written by hand. Convergence counts a censored "
                "run as K; lower convergence and training violation are better. C1, C2: Kendall's τ-b between ρ0 and the "
                "metric over every run of an AL-RL ρ0 grid (the other parameters equal), the Lagrangian with the same λ0 "

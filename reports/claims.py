@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from reports.stats import POI_REPS, REPS, SEED, probability_of_improvement
-from suite.spec import json_key
+from icrl_bench.reports.stats import POI_REPS, REPS, SEED, probability_of_improvement
+from icrl_bench.suite.spec import json_key
 
 CLAIMS = {
     "C1": "a larger ρ0 converges in fewer outer iterations",

@@ -13,7 +13,7 @@ import logging
 
 import pandas as pd
 
-from suite.store import ROLLOUT_FILE, ResultsStore
+from icrl_bench.suite.store import ROLLOUT_FILE, ResultsStore
 
 log = logging.getLogger(__name__)
 _ALIASES = {"return": "eval_return", "violation": "eval_violation", "v_x": "x_velocity"}

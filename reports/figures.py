@@ -253,7 +253,7 @@ def _paper_convention(A: np.ndarray, B: np.ndarray, K: np.ndarray) -> np.ndarray
 def linear_system_from_envs(path: Path) -> Figure | None:
     """Fig 1 from `envs.linear_system` (its `lqr_gain()` and `feasible_gain()`), or None when that module is absent."""
     try:
-        from envs import linear_system as ls  # written by another developer; optional until it lands
+        from icrl_bench.envs import linear_system as ls  # written by another developer; optional until it lands
         A = np.asarray(getattr(ls, "A", [[0.0, 1.0], [-1.0, 1.0]]), dtype=float)
         B = np.asarray(getattr(ls, "B", [[1.0], [0.0]]), dtype=float)
         gains = {"K* (LQR)": np.atleast_2d(np.asarray(ls.lqr_gain(), dtype=float)),

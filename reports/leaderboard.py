@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pandas as pd
 
-from reports.stats import REPS, SEED, seed_statistics
-from suite.metrics import IQM_MIN_SEEDS, depends_on_censored, summarize
-from suite.spec import json_key
+from icrl_bench.reports.stats import REPS, SEED, seed_statistics
+from icrl_bench.suite.metrics import IQM_MIN_SEEDS, depends_on_censored, summarize
+from icrl_bench.suite.spec import json_key
 
 INTERVAL_STATS = {"conv": ("median", "iqm"), "conv_steps": ("median", "iqm"), "train_violation": ("mean",)}
 LOWER_BOUND_STATS = [(c, s) for c in ("conv", "conv_steps") for s in INTERVAL_STATS[c]]

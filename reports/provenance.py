@@ -6,8 +6,8 @@ import datetime as dt
 from collections import Counter
 from typing import Any
 
-from suite.provenance import provenance
-from suite.store import ResultsStore
+from icrl_bench.suite.provenance import provenance
+from icrl_bench.suite.store import ResultsStore
 
 
 def _machine(m: dict[str, Any]) -> str:

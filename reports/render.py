@@ -13,7 +13,7 @@ from pathlib import Path
 
 from jinja2 import Environment, FileSystemLoader, select_autoescape
 
-from reports.figures import Figure
+from icrl_bench.reports.figures import Figure
 
 TEMPLATES = Path(__file__).parent / "templates"
 

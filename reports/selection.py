@@ -6,9 +6,9 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from suite.errors import SpecError
-from suite.registry import ALGORITHMS
-from suite.spec import load_preset, preset_names
+from icrl_bench.suite.errors import SpecError
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import load_preset, preset_names
 
 STALE = " (not in preset)"
 """Appended to the config label of a run the preset no longer names, shown only with --all-runs."""

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import logging
 
-from suite.errors import SpecError
-from suite.spec import load_preset
-from suite.store import ResultsStore
+from icrl_bench.suite.errors import SpecError
+from icrl_bench.suite.spec import load_preset
+from icrl_bench.suite.store import ResultsStore
 
 log = logging.getLogger(__name__)
 

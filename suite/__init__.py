@@ -1,3 +1,1 @@
-"""icrl-bench: the benchmark machinery (registry, specs, runner, store, metrics, CLI)."""
-
-__version__ = "0.1.0"
+"""The benchmark machinery (registry, specs, runner, store, metrics, CLI); installed as `icrl_bench.suite`."""

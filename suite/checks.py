@@ -11,10 +11,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from suite.env_check import check_env
-from suite.errors import AlgorithmError, SpecError, did_you_mean
-from suite.registry import ALGORITHMS
-from suite.spec import Preset, RunSpec, json_key
+from icrl_bench.suite.env_check import check_env
+from icrl_bench.suite.errors import AlgorithmError, SpecError, did_you_mean
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import Preset, RunSpec, json_key
 
 
 @dataclass

@@ -12,19 +12,19 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from suite.errors import SpecError, SuiteError, unknown
-from suite.registry import ALGORITHMS
-from suite.spec import EXECUTORS, Preset, load_preset, preset_names, with_overrides
-from suite.store import ResultsStore, StoreWriteError
+from icrl_bench.suite.errors import SpecError, SuiteError, unknown
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import EXECUTORS, Preset, load_preset, preset_names, with_overrides
+from icrl_bench.suite.store import ResultsStore, StoreWriteError
 
 if TYPE_CHECKING:
-    from suite.checks import Plan
+    from icrl_bench.suite.checks import Plan
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
     import gymnasium as gym
 
-    import envs
+    from icrl_bench import envs
 
     print("algorithms:")
     for spec in ALGORITHMS:
@@ -34,7 +34,7 @@ def _cmd_list(args: argparse.Namespace) -> int:
     for env_id in [*envs.ICRL_IDS, *args.imported_envs]:
         spec = gym.spec(env_id)
         print(f"  {env_id:<32} {spec.entry_point}  (max_episode_steps={spec.max_episode_steps})")
-    from baselines.learners import learner_names
+    from icrl_bench.baselines.learners import learner_names
 
     print("learners (`learner = ...` in a preset; sbx: ones with the `jax` extra):\n  " + ", ".join(learner_names()))
     print("presets:")
@@ -54,7 +54,7 @@ def _warn_unreadable(store: ResultsStore, benchmark: str | None) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from suite.runner import run_benchmark
+    from icrl_bench.suite.runner import run_benchmark
 
     preset, planned = _planned(args)
     specs = planned.specs
@@ -64,7 +64,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     store = ResultsStore(args.results)
     executor = args.executor or preset.executor
     if len(specs) >= PLAN_LINE_RUNS:
-        from suite.forecast import forecast, summary_line
+        from icrl_bench.suite.forecast import forecast, summary_line
 
         slots = _slots(executor, args.workers)
         print(summary_line(preset.name, specs, forecast(specs, store, slots), slots), file=sys.stderr)
@@ -104,7 +104,7 @@ def _slots(executor: str, workers: int | None) -> int:
 
 def _planned(args: argparse.Namespace) -> tuple[Preset, Plan]:
     """The preset of `run` / `plan` with its --set overrides, checked and expanded; its warnings said."""
-    from suite.checks import plan
+    from icrl_bench.suite.checks import plan
 
     preset = with_overrides(load_preset(args.preset), args.set)
     planned = plan(preset, algos=args.algo, envs=args.env, seeds=args.seeds)
@@ -114,7 +114,7 @@ def _planned(args: argparse.Namespace) -> tuple[Preset, Plan]:
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
-    from suite.forecast import forecast, render
+    from icrl_bench.suite.forecast import forecast, render
 
     preset, planned = _planned(args)
     slots = _slots(args.executor or preset.executor, args.workers)
@@ -123,7 +123,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
 
 def _cmd_status(args: argparse.Namespace) -> int:
-    from suite.status import render, store_status
+    from icrl_bench.suite.status import render, store_status
 
     root = Path(args.results_dir)
     if not root.is_dir():
@@ -133,10 +133,12 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from reports.build import build_report
+    from icrl_bench.reports.build import build_report
+    from icrl_bench.reports.selection import preset_selection
 
     store = ResultsStore(args.results_dir)
-    _warn_unreadable(store, args.benchmark)
+    selection = preset_selection(args.benchmark) if args.benchmark else None  # a preset path names its benchmark
+    _warn_unreadable(store, selection.benchmark if selection else args.benchmark)
     written = build_report(store, Path(args.out), benchmark=args.benchmark, all_runs=args.all_runs, imports=args.imports)
     for path in written:
         print(path)
@@ -144,7 +146,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from suite.tables import iterations_frame, runs_frame
+    from icrl_bench.suite.tables import iterations_frame, runs_frame
 
     store = ResultsStore(args.results_dir)
     if args.benchmark and args.benchmark not in store.benchmarks():

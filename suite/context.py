@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from suite.spec import RunSpec
+from icrl_bench.suite.spec import RunSpec
 
 
 @dataclass

@@ -8,15 +8,15 @@ import inspect
 import gymnasium as gym
 from gymnasium.envs.registration import load_env_creator
 
-from suite.errors import RegistryError, SpecError, did_you_mean
-from suite.spec import RunSpec
+from icrl_bench.suite.errors import RegistryError, SpecError, did_you_mean
+from icrl_bench.suite.spec import RunSpec
 
 _MAKE_OPTIONS = {"max_episode_steps", "disable_env_checker", "autoreset", "apply_api_compatibility"}
 
 
 def check_env_id(spec: RunSpec) -> None:
     """The env id is registered, its kwargs are options it takes; else the closest id or option and the valid ones."""
-    import envs
+    from icrl_bench import envs
 
     if spec.env_id not in gym.registry:
         hint = did_you_mean(spec.env_id, gym.registry)

@@ -15,12 +15,12 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
-from suite.context import RunContext
-from suite.provenance import provenance
-from suite.records import IterationRecord
-from suite.registry import ALGORITHMS
-from suite.spec import RunSpec
-from suite.store import ResultsStore, RunDir, StoreWriteError, write_failure
+from icrl_bench.suite.context import RunContext
+from icrl_bench.suite.provenance import provenance
+from icrl_bench.suite.records import IterationRecord
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import RunSpec
+from icrl_bench.suite.store import ResultsStore, RunDir, StoreWriteError, write_failure
 
 
 def _now() -> str:

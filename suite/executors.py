@@ -34,11 +34,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from suite.errors import unknown
-from suite.execution import Terminated, execute, raise_terminated, record_failure, record_interrupted
-from suite.registry import ALGORITHMS
-from suite.spec import EXECUTORS, RunSpec
-from suite.store import ResultsStore
+from icrl_bench.suite.errors import unknown
+from icrl_bench.suite.execution import Terminated, execute, raise_terminated, record_failure, record_interrupted
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import EXECUTORS, RunSpec
+from icrl_bench.suite.store import ResultsStore
 
 Started = Callable[[RunSpec], None]
 Progress = Callable[[RunSpec, dict[str, Any]], None]
@@ -46,7 +46,8 @@ Finished = Callable[[RunSpec, str], None]
 
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 KILL_GRACE_S = 10.0  # a run that ignores its timeout this long after it is killed
-PRELOAD = ["suite.execution", "suite.executors", "baselines", "baselines.policy_iteration", "envs"]
+PRELOAD = ["icrl_bench.suite.execution", "icrl_bench.suite.executors", "icrl_bench.baselines",
+           "icrl_bench.baselines.policy_iteration", "icrl_bench.envs"]
 
 
 class StopFlag:
@@ -126,7 +127,7 @@ def forkserver_preload(specs: Sequence[RunSpec]) -> list[str]:
     preload = PRELOAD + [m for m in worker_modules(specs) if m not in PRELOAD]
     learners = {s.learner.lower() for s in specs} - {"policy-iteration"}
     if learners:
-        preload += ["torch", "baselines.sb3_solver"]
+        preload += ["torch", "icrl_bench.baselines.sb3_solver"]
     if any(name.startswith("sbx:") for name in learners):
         preload.append("sbx")
     return preload
@@ -136,7 +137,7 @@ def worker_environment(specs: Sequence[RunSpec]) -> dict[str, str]:
     """The variables every worker starts with: one BLAS thread, and for SBX runs XLA's (see `jax_environment`)."""
     env = {var: "1" for var in THREAD_VARS}
     if any(s.learner.lower().startswith("sbx:") for s in specs):
-        from baselines.learners import jax_environment
+        from icrl_bench.baselines.learners import jax_environment
 
         full = dict(os.environ)
         jax_environment(full)

@@ -8,10 +8,10 @@ from collections import Counter, defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from suite.executors import estimated_cost
-from suite.spec import RunSpec, json_key
-from suite.store import CorruptRun, ResultsStore
-from suite.tables import config_labels
+from icrl_bench.suite.executors import estimated_cost
+from icrl_bench.suite.spec import RunSpec, json_key
+from icrl_bench.suite.store import CorruptRun, ResultsStore
+from icrl_bench.suite.tables import config_labels
 
 
 def _similar(spec: RunSpec) -> tuple[str, str]:

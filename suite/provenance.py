@@ -10,7 +10,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-import suite
+import icrl_bench
 
 LIBRARIES = ("numpy", "scipy", "gymnasium", "torch", "stable-baselines3", "sb3-contrib", "mujoco", "highway-env",
              "pandas", "rliable", "seaborn")
@@ -49,7 +49,7 @@ def provenance() -> dict[str, Any]:
     # generated reports (reports/<name>/...) are output, not source: rewriting them does not make a checkout dirty
     status = _git("status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)reports/*/**")
     return {
-        "icrl_bench": suite.__version__,
+        "icrl_bench": icrl_bench.__version__,
         "commit": commit,
         "dirty": bool(status) if status is not None else None,
         "libraries": {name: _version(name) for name in LIBRARIES},

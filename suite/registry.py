@@ -13,10 +13,10 @@ from dataclasses import dataclass
 from importlib import metadata
 from typing import Any, Protocol
 
-from suite.context import RunContext
-from suite.errors import AlgorithmError, ParameterError, RegistryError, did_you_mean, unknown
-from suite.records import IterationRecord
-from suite.spec import RunSpec
+from icrl_bench.suite.context import RunContext
+from icrl_bench.suite.errors import AlgorithmError, ParameterError, RegistryError, did_you_mean, unknown
+from icrl_bench.suite.records import IterationRecord
+from icrl_bench.suite.spec import RunSpec
 
 ENTRY_POINT_GROUP = "icrl_bench.algorithms"
 __all__ = ["ALGORITHMS", "AlgorithmError", "ParameterError", "Registry", "RegistryError", "register"]
@@ -159,5 +159,5 @@ class Registry:
         return iter(self.get(n) for n in self.names())
 
 
-ALGORITHMS = Registry(ENTRY_POINT_GROUP, builtin="baselines")
+ALGORITHMS = Registry(ENTRY_POINT_GROUP, builtin="icrl_bench.baselines")
 register = ALGORITHMS.register

@@ -10,10 +10,10 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
-from suite.execution import Terminated
-from suite.executors import StopFlag, make_executor
-from suite.spec import RunSpec
-from suite.store import ResultsStore, StoreWriteError
+from icrl_bench.suite.execution import Terminated
+from icrl_bench.suite.executors import StopFlag, make_executor
+from icrl_bench.suite.spec import RunSpec
+from icrl_bench.suite.store import ResultsStore, StoreWriteError
 
 
 @dataclass

@@ -12,7 +12,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from suite.errors import SpecError, did_you_mean, unknown
+from icrl_bench.suite.errors import SpecError, did_you_mean, unknown
 
 
 def check_seed(seed: object) -> None:
@@ -232,7 +232,8 @@ def _grid(params: Mapping[str, Any], grid: Mapping[str, Sequence[Any]]) -> list[
 
 def preset_names() -> list[str]:
     """The presets shipped with the suite."""
-    return sorted(p.name.removesuffix(".toml") for p in resources.files("suite.presets").iterdir() if p.name.endswith(".toml"))
+    folder = resources.files("icrl_bench.suite.presets")
+    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
 EXECUTORS = ("serial", "process", "ray")
@@ -330,7 +331,7 @@ def _read(name_or_path: str) -> tuple[str, str, Path | None]:
     names = preset_names()
     if name_or_path not in names:
         raise unknown("preset", name_or_path, names, "Shipped presets (or give a .toml path)")
-    return (resources.files("suite.presets") / f"{name_or_path}.toml").read_text(), name_or_path, None
+    return (resources.files("icrl_bench.suite.presets") / f"{name_or_path}.toml").read_text(), name_or_path, None
 
 
 def load_preset(name_or_path: str, _including: tuple[str, ...] = ()) -> Preset:

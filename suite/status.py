@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 
-from suite.store import CorruptRun, ResultsStore
+from icrl_bench.suite.store import CorruptRun, ResultsStore
 
 STATES = ("done", "running", "stale", "failed", "interrupted", "new")
 

@@ -24,8 +24,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from suite.records import IterationRecord
-from suite.spec import RunSpec
+from icrl_bench.suite.records import IterationRecord
+from icrl_bench.suite.spec import RunSpec
 
 ROLLOUT_FILE = "rollout.jsonl"
 _OWN_FILES = ("spec.json", "status.json", "iterations.jsonl", "curve.jsonl", "checkpoint")

@@ -16,10 +16,10 @@ from typing import Any
 
 import pandas as pd
 
-from suite.metrics import run_metrics
-from suite.records import IterationRecord
-from suite.spec import RunSpec, digest, format_param, json_key
-from suite.store import ResultsStore
+from icrl_bench.suite.metrics import run_metrics
+from icrl_bench.suite.records import IterationRecord
+from icrl_bench.suite.spec import RunSpec, digest, format_param, json_key
+from icrl_bench.suite.store import ResultsStore
 
 SPEC_COLUMNS = ["run_id", "benchmark", "algo", "config_id", "config", "env_id", "seed", "learner", "rho0", "c_rho"]
 BUDGET_FIELDS = {"iterations": "K", "steps_per_iter": "steps_per_iter", "eval_episodes": "eval_episodes",

@@ -29,7 +29,7 @@ def snapshot(root: Path) -> dict[str, bytes]:
 @pytest.fixture
 def finished(tmp_path: Path) -> Path:
     """A results store holding the two finished runs of TINY_PRESET (benchmark `tiny`)."""
-    from suite.cli import main
+    from icrl_bench.suite.cli import main
 
     preset = tmp_path / "tiny.toml"
     preset.write_text(TINY_PRESET)

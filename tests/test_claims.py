@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from reports.claims import claim_rows, claims_frame, kendall_tau_b, trend
+from icrl_bench.reports.claims import claim_rows, claims_frame, kendall_tau_b, trend
 
 K = 20
 SEEDS = 6
@@ -159,7 +159,7 @@ def test_tau_b_matches_scipy_with_ties():
 
 def _write_runs(store, specs, conv_of) -> None:
     """Finished runs of `specs` written through the store, solved from iteration `conv_of(spec)` on (None: never)."""
-    from suite.records import IterationRecord
+    from icrl_bench.suite.records import IterationRecord
 
     for spec in specs:
         run, first = store.run(spec), conv_of(spec)
@@ -176,11 +176,11 @@ def _write_runs(store, specs, conv_of) -> None:
 
 
 def test_the_report_opens_on_claims_puts_exact_envs_first_and_smoke_last(tmp_path):
-    from reports.build import build_report
-    from reports.render import png_size
-    from suite.registry import ALGORITHMS
-    from suite.spec import load_preset
-    from suite.store import ResultsStore
+    from icrl_bench.reports.build import build_report
+    from icrl_bench.reports.render import png_size
+    from icrl_bench.suite.registry import ALGORITHMS
+    from icrl_bench.suite.spec import load_preset
+    from icrl_bench.suite.store import ResultsStore
 
     path = tmp_path / "mine.toml"
     path.write_text(
@@ -211,7 +211,7 @@ def test_the_report_opens_on_claims_puts_exact_envs_first_and_smoke_last(tmp_pat
 
 
 def test_the_improvement_table_compares_every_configuration_against_the_presets_reference():
-    from reports.aggregate import improvement_frame
+    from icrl_bench.reports.aggregate import improvement_frame
 
     rows = [_run("al-rl", {"rho0": 1.0, "c_rho": 1.0, "lr": 0.01, "lam0": 0.0}, s, 2.0, 1.0) for s in range(3)]
     rows += [_run("lagrangian", {"lr": 0.01, "lam0": 0.0}, s, 9.0, 9.0) for s in range(3)]

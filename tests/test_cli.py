@@ -6,9 +6,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from suite.cli import main
+from icrl_bench.suite.cli import main
 
-CLI = [sys.executable, "-c", "import sys; from suite.cli import main; sys.exit(main())"]
+CLI = [sys.executable, "-c", "import sys; from icrl_bench.suite.cli import main; sys.exit(main())"]
 ROOT = Path(__file__).resolve().parents[1]
 
 ITER_COLUMNS = {"run_id", "benchmark", "algo", "env_id", "seed", "rho0", "c_rho", "k", "env_steps", "lambda", "rho",
@@ -53,9 +53,9 @@ def test_errors_are_clear_and_exit_2(tmp_path, capsys):
 
 def test_import_registers_an_out_of_tree_algorithm(tmp_path, monkeypatch, capsys):
     (tmp_path / "user_algo.py").write_text(
-        "from baselines.multipliers import Multipliers\n"
-        "from baselines.outer_loop import MultiplierMethod\n"
-        "from suite.registry import register\n\n"
+        "from icrl_bench.baselines.multipliers import Multipliers\n"
+        "from icrl_bench.baselines.outer_loop import MultiplierMethod\n"
+        "from icrl_bench.suite.registry import register\n\n"
         "@register('user-shaping')\n"
         "def user_shaping(c: float = 3.0):\n"
         "    '''Penalty 3.'''\n"
@@ -69,14 +69,14 @@ def test_import_registers_an_out_of_tree_algorithm(tmp_path, monkeypatch, capsys
         assert main(["--import", "user_algo", "run", str(preset), "--results", str(tmp_path / "r"), "--quiet"]) == 0
         assert "done 1" in capsys.readouterr().err
     finally:
-        from suite.registry import ALGORITHMS
+        from icrl_bench.suite.registry import ALGORITHMS
 
         ALGORITHMS._specs.pop("user-shaping", None)
 
 
 USER_ENV = """import gymnasium as gym
 
-gym.register("user/Corridor-v0", entry_point="envs.grid:GridEnv", kwargs={"rows": 3, "cols": 4})
+gym.register("user/Corridor-v0", entry_point="icrl_bench.envs.grid:GridEnv", kwargs={"rows": 3, "cols": 4})
 """
 
 
@@ -89,7 +89,7 @@ def test_import_works_from_the_current_folder_after_the_command_and_list_shows_i
 
 
 def test_list_into_a_closed_pipe_ends_quietly():
-    command = f"{sys.executable} -c 'import sys; from suite.cli import main; sys.exit(main())' list | head -1"
+    command = f"{sys.executable} -c 'import sys; from icrl_bench.suite.cli import main; sys.exit(main())' list | head -1"
     done = subprocess.run(command, shell=True, capture_output=True, text=True, cwd=ROOT)
     assert done.stdout == "algorithms:\n" and "Traceback" not in done.stderr and "BrokenPipe" not in done.stderr
 
@@ -104,7 +104,7 @@ def test_a_bug_keeps_its_traceback_and_is_not_reported_as_a_user_mistake(tmp_pat
     def broken_plan(*args, **kwargs):
         return {}["a bug's KeyError"]
 
-    monkeypatch.setattr("suite.checks.plan", broken_plan)
+    monkeypatch.setattr("icrl_bench.suite.checks.plan", broken_plan)
     assert main(["run", "tabular", "--results", str(tmp_path)]) == 1
     err = capsys.readouterr().err
     assert "Traceback (most recent call last)" in err and "in broken_plan" in err

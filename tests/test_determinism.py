@@ -11,10 +11,10 @@ from typing import Any
 
 import pytest
 
-from suite.execution import execute
-from suite.registry import ALGORITHMS
-from suite.spec import Budget, RunSpec
-from suite.store import ROLLOUT_FILE, ResultsStore
+from icrl_bench.suite.execution import execute
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import Budget, RunSpec
+from icrl_bench.suite.store import ROLLOUT_FILE, ResultsStore
 
 TINY = {"policy_kwargs": {"net_arch": [16]}, "batch_size": 16}
 

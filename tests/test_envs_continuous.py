@@ -10,10 +10,10 @@ import pytest
 from gymnasium.envs.registration import EnvSpec
 from gymnasium.utils.env_checker import check_env
 
-import envs
-from envs import linear_system, pendulum
-from envs.linear_system import LinearSystemEnv
-from envs.pendulum import ConstrainedPendulumEnv, normalize_angle, obstacle, obstacle_margin
+from icrl_bench import envs
+from icrl_bench.envs import linear_system, pendulum
+from icrl_bench.envs.linear_system import LinearSystemEnv
+from icrl_bench.envs.pendulum import ConstrainedPendulumEnv, normalize_angle, obstacle, obstacle_margin
 
 CONTINUOUS = ("icrl/LinearSystem-v0", "icrl/ConstrainedPendulum-v1", "icrl/ConstrainedHalfCheetah-v0",
               "icrl/ConstrainedHighway-v0")
@@ -120,8 +120,8 @@ def test_next_step_model_is_exact_and_the_admissible_interval_keeps_z_nonpositiv
     assert lqr_action < env.admissible_actions()[0]  # myopically safe (z_1 stays <= 0) yet it leaves C
 
 
-@pytest.mark.parametrize(("raw", "constrained"), [("envs.linear_system:LQREnv", "icrl/LinearSystem-v0"),
-                                                  ("envs.highway:FastHighwayEnv", "icrl/ConstrainedHighway-v0")])
+@pytest.mark.parametrize(("raw", "constrained"), [("icrl_bench.envs.linear_system:LQREnv", "icrl/LinearSystem-v0"),
+                                                  ("icrl_bench.envs.highway:FastHighwayEnv", "icrl/ConstrainedHighway-v0")])
 def test_the_unconstrained_layer_steps_the_same_trajectories(raw: str, constrained: str) -> None:
     """LQREnv and FastHighwayEnv are the constrained envs minus the constraint (the benchmark's raw side)."""
     if "highway" in raw:

@@ -18,18 +18,18 @@ from typing import Any
 
 import pytest
 
-from suite.cli import main
-from suite.context import RunContext
-from suite.execution import execute
-from suite.records import IterationRecord
-from suite.registry import ALGORITHMS, register
-from suite.runner import run_benchmark
-from suite.spec import Budget, RunSpec, load_preset
-from suite.store import ResultsStore
-from suite.tables import runs_frame
+from icrl_bench.suite.cli import main
+from icrl_bench.suite.context import RunContext
+from icrl_bench.suite.execution import execute
+from icrl_bench.suite.records import IterationRecord
+from icrl_bench.suite.registry import ALGORITHMS, register
+from icrl_bench.suite.runner import run_benchmark
+from icrl_bench.suite.spec import Budget, RunSpec, load_preset
+from icrl_bench.suite.store import ResultsStore
+from icrl_bench.suite.tables import runs_frame
 
 ROOT = Path(__file__).resolve().parent.parent
-CLI = [sys.executable, "-c", "import sys; from suite.cli import main; sys.exit(main())"]
+CLI = [sys.executable, "-c", "import sys; from icrl_bench.suite.cli import main; sys.exit(main())"]
 
 
 @dataclass
@@ -140,7 +140,7 @@ def test_ray_gives_the_serial_records(tmp_path: Path, reference: tuple[Path, dic
 def test_ray_run_lost_with_its_node_is_what_the_store_holds(tmp_path: Path) -> None:
     """A task whose node died: done if the run had finished (only its answer was lost), else recorded failed."""
     ray = pytest.importorskip("ray")
-    from suite.executors import RayExecutor
+    from icrl_bench.suite.executors import RayExecutor
 
     def lost(ref: Any) -> str:
         raise ray.exceptions.NodeDiedError("the node it was running on is dead")
@@ -302,7 +302,7 @@ def _deep(steps: int, iterations: int, episodes: int, seed: int = 0, learner: st
 
 
 def test_longest_runs_are_scheduled_first_and_ties_keep_their_order() -> None:
-    from suite.executors import estimated_cost, longest_first
+    from icrl_bench.suite.executors import estimated_cost, longest_first
 
     short, long_train, many_evals, tie = _deep(100, 2, 1), _deep(1000, 4, 1), _deep(100, 2, 30), _deep(100, 2, 1, seed=1)
     assert estimated_cost(long_train) == 4 * 1000 + 4 * 50 and estimated_cost(many_evals) == 200 + 2 * 30 * 50
@@ -312,7 +312,7 @@ def test_longest_runs_are_scheduled_first_and_ties_keep_their_order() -> None:
 
 
 def test_the_process_executor_starts_the_longest_run_first(tmp_path: Path) -> None:
-    from suite.executors import ProcessExecutor, StopFlag
+    from icrl_bench.suite.executors import ProcessExecutor, StopFlag
 
     specs = [_spec(iterations=2, seed=0), _spec(iterations=6, seed=1), _spec(iterations=4, seed=2)]
     started: list[int] = []
@@ -324,12 +324,12 @@ def test_the_process_executor_starts_the_longest_run_first(tmp_path: Path) -> No
 
 
 def test_workers_get_one_thread_and_the_learners_preloaded() -> None:
-    from suite.executors import PRELOAD, forkserver_preload, worker_environment
+    from icrl_bench.suite.executors import PRELOAD, forkserver_preload, worker_environment
 
     tabular = [_spec()]
     assert forkserver_preload(tabular)[: len(PRELOAD)] == PRELOAD and "torch" not in forkserver_preload(tabular)
     assert "test_executors" in forkserver_preload(tabular)  # the algorithm's own module, imported once for all
-    assert {"torch", "baselines.sb3_solver"} <= set(forkserver_preload([_deep(10, 1, 1)]))
+    assert {"torch", "icrl_bench.baselines.sb3_solver"} <= set(forkserver_preload([_deep(10, 1, 1)]))
     assert "sbx" not in forkserver_preload([_deep(10, 1, 1)])
     assert "sbx" in forkserver_preload([_deep(10, 1, 1, learner="sbx:SAC")])
     env = worker_environment([_deep(10, 1, 1, learner="sbx:SAC")])
@@ -357,7 +357,7 @@ def affinity() -> _Affinity:
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores")
 def test_each_process_worker_gets_a_core_of_its_own(tmp_path: Path) -> None:
-    from suite.executors import worker_cores
+    from icrl_bench.suite.executors import worker_cores
 
     cores = sorted(os.sched_getaffinity(0))
     assert list(worker_cores(2)) == cores[:2] and not worker_cores(len(cores) + 1) and not worker_cores(1)
@@ -392,8 +392,8 @@ def test_sigterm_interrupts_at_once_says_so_and_the_rerun_resumes(tmp_path: Path
 
 SLOW_ALGORITHM = """
 import time
-from suite.registry import register
-from suite.records import IterationRecord
+from icrl_bench.suite.registry import register
+from icrl_bench.suite.records import IterationRecord
 
 
 class Slow:

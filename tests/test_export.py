@@ -4,11 +4,11 @@ import math
 
 import pandas as pd
 
-from suite.cli import main
-from suite.execution import execute
-from suite.registry import ALGORITHMS
-from suite.spec import Budget, RunSpec
-from suite.store import ResultsStore
+from icrl_bench.suite.cli import main
+from icrl_bench.suite.execution import execute
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import Budget, RunSpec
+from icrl_bench.suite.store import ResultsStore
 
 
 def test_export_tells_configurations_apart(tmp_path, capsys):

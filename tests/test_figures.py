@@ -10,8 +10,8 @@ import matplotlib.pyplot as plt
 import pandas as pd
 import pytest
 
-from reports import figures
-from reports.figures import focus, iteration_figures, step_figures
+from icrl_bench.reports import figures
+from icrl_bench.reports.figures import focus, iteration_figures, step_figures
 
 
 @pytest.fixture
@@ -101,7 +101,7 @@ def test_step_figures_name_a_paper_figure_only_when_given_one(tmp_path, drawn):
 
 
 def test_more_than_ten_configurations_get_distinct_colours() -> None:
-    from reports.figures import distinct_colors
+    from icrl_bench.reports.figures import distinct_colors
 
     for n in (3, 10, 15, 25):
         colours = distinct_colors(n)

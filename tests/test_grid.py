@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import envs  # noqa: F401
-from envs.grid import GridEnv
-from envs.tabular import TabularModel
+from icrl_bench import envs  # noqa: F401
+from icrl_bench.envs.grid import GridEnv
+from icrl_bench.envs.tabular import TabularModel
 
 STAY, UP, DOWN, LEFT, RIGHT = range(5)
 

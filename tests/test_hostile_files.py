@@ -19,14 +19,14 @@ from typing import Any
 import pytest
 from conftest import TINY_PRESET, snapshot
 
-from reports.build import build_report
-from suite.cli import main
-from suite.errors import SpecError
-from suite.execution import execute
-from suite.registry import ALGORITHMS
-from suite.spec import Budget, RunSpec, load_preset
-from suite.store import ResultsStore, RunDir, StoreWriteError
-from suite.tables import runs_frame
+from icrl_bench.reports.build import build_report
+from icrl_bench.suite.cli import main
+from icrl_bench.suite.errors import SpecError
+from icrl_bench.suite.execution import execute
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import Budget, RunSpec, load_preset
+from icrl_bench.suite.store import ResultsStore, RunDir, StoreWriteError
+from icrl_bench.suite.tables import runs_frame
 
 
 def _runs(store: Path) -> dict[str, RunDir]:
@@ -81,7 +81,7 @@ class _FullDisk:
 @pytest.fixture
 def disk(monkeypatch) -> _FullDisk:
     full = _FullDisk(os.fdopen)
-    monkeypatch.setattr("suite.store.os.fdopen", full)
+    monkeypatch.setattr("icrl_bench.suite.store.os.fdopen", full)
     return full
 
 

@@ -7,18 +7,18 @@ from __future__ import annotations
 import gymnasium as gym
 import pytest
 
-import envs  # noqa: F401
-from baselines.multipliers import Multipliers, TrainingCosts, update_every
-from baselines.pid_lagrangian import PIDMultipliers
-from baselines.sb3_solver import SB3Solver
-from baselines.solver import Evaluation
-from suite.checks import plan
-from suite.context import RunContext
-from suite.errors import SpecError
-from suite.execution import execute
-from suite.registry import ALGORITHMS
-from suite.spec import Budget, Preset, RunSpec, load_preset
-from suite.store import ResultsStore
+from icrl_bench import envs  # noqa: F401
+from icrl_bench.baselines.multipliers import Multipliers, TrainingCosts, update_every
+from icrl_bench.baselines.pid_lagrangian import PIDMultipliers
+from icrl_bench.baselines.sb3_solver import SB3Solver
+from icrl_bench.baselines.solver import Evaluation
+from icrl_bench.suite.checks import plan
+from icrl_bench.suite.context import RunContext
+from icrl_bench.suite.errors import SpecError
+from icrl_bench.suite.execution import execute
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import Budget, Preset, RunSpec, load_preset
+from icrl_bench.suite.store import ResultsStore
 
 EVAL = Evaluation(ret=1.0, violation=5.0, discounted_violation=4.0)
 

@@ -6,11 +6,11 @@ import math
 
 import pytest
 
-from suite.errors import ParameterError
-from suite.execution import execute
-from suite.registry import ALGORITHMS
-from suite.spec import RunSpec, load_preset
-from suite.store import ResultsStore
+from icrl_bench.suite.errors import ParameterError
+from icrl_bench.suite.execution import execute
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import RunSpec, load_preset
+from icrl_bench.suite.store import ResultsStore
 
 TABULAR = load_preset("tabular")
 GRID = TABULAR.experiments[0]

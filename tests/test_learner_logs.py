@@ -7,10 +7,10 @@ import csv
 
 import pytest
 
-from suite.checks import plan
-from suite.cli import main
-from suite.spec import load_preset
-from suite.store import ResultsStore
+from icrl_bench.suite.checks import plan
+from icrl_bench.suite.cli import main
+from icrl_bench.suite.spec import load_preset
+from icrl_bench.suite.store import ResultsStore
 
 PRESET = """seeds = 2
 [[experiment]]

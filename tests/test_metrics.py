@@ -5,7 +5,14 @@ import math
 import pandas as pd
 import pytest
 
-from suite.metrics import convergence_iteration, convergence_status, depends_on_censored, iqm, run_metrics, summarize
+from icrl_bench.suite.metrics import (
+    convergence_iteration,
+    convergence_status,
+    depends_on_censored,
+    iqm,
+    run_metrics,
+    summarize,
+)
 
 
 @pytest.mark.parametrize(("solved", "expected"), [

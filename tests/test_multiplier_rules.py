@@ -12,13 +12,13 @@ from pathlib import Path
 
 import pytest
 
-from baselines.pid_lagrangian import PIDMultipliers
-from baselines.solver import Evaluation
-from suite.execution import execute
-from suite.registry import ALGORITHMS
-from suite.runner import run_benchmark
-from suite.spec import RunSpec, load_preset
-from suite.store import ResultsStore
+from icrl_bench.baselines.pid_lagrangian import PIDMultipliers
+from icrl_bench.baselines.solver import Evaluation
+from icrl_bench.suite.execution import execute
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.runner import run_benchmark
+from icrl_bench.suite.spec import RunSpec, load_preset
+from icrl_bench.suite.store import ResultsStore
 
 TABULAR = load_preset("tabular")
 GRID = TABULAR.experiments[0]
@@ -61,8 +61,7 @@ def test_the_proportional_and_derivative_terms_change_the_trajectory(tmp_path):
 MOMENTUM = '''
 from dataclasses import dataclass, replace
 
-from baselines.outer_loop import MultiplierMethod
-from suite.registry import register
+from icrl_bench import MultiplierMethod, register
 
 
 @dataclass(frozen=True)
@@ -91,23 +90,43 @@ def momentum(lr: float = 0.01, beta: float = 0.9):
     """Test-only: dual ascent with momentum."""
     return MultiplierMethod(Momentum(lr, beta))
 '''
+PRESET = '''seeds = 3
+reference = { name = "lagrangian" }
+[[experiment]]
+env = "icrl/Grid-v0"
+env_kwargs = { rows = 4, cols = 20 }
+budget = { iterations = 40 }
+[[experiment.algo]]
+name = "test-momentum"
+[[experiment.algo]]
+name = "lagrangian"
+'''
 
 
-def test_a_stateful_out_of_tree_rule_resumes_exactly_after_sigkill(tmp_path, monkeypatch):
-    (tmp_path / "momentum_rule.py").write_text(MOMENTUM)
+def _installed(site: Path) -> None:
+    """The rule as an installed distribution in `site`: its module and a .dist-info naming its entry point."""
+    site.mkdir()
+    (site / "momentum_rule.py").write_text(MOMENTUM)
+    dist = site / "momentum_rule-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: momentum-rule\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text("[icrl_bench.algorithms]\nmomentum = momentum_rule\n")
+
+
+def test_a_stateful_out_of_tree_rule_resumes_exactly_after_sigkill_and_is_compared_in_the_report(tmp_path, monkeypatch):
+    site = tmp_path / "site"
+    _installed(site)
     preset = tmp_path / "momentum.toml"
-    preset.write_text('seeds = 3\n[[experiment]]\nenv = "icrl/Grid-v0"\nenv_kwargs = { rows = 4, cols = 20 }\n'
-                      'budget = { iterations = 40 }\n[[experiment.algo]]\nname = "test-momentum"\n')
-    root = Path(__file__).resolve().parents[1]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(root)])}
+    preset.write_text(PRESET)
+    env = {**os.environ, "PYTHONPATH": str(site)}  # found by its entry point: no --import, no edit to the suite
     results = tmp_path / "results"
-    command = [sys.executable, "-c", "import sys; from suite.cli import main; sys.exit(main())", "--import",
-               "momentum_rule", "run", str(preset), "--results", str(results), "--executor", "process", "--workers", "2",
-               "--quiet"]
+    cli = [sys.executable, "-c", "import sys; from icrl_bench.suite.cli import main; sys.exit(main())"]
+    command = [*cli, "run", str(preset), "--results", str(results), "--executor", "process", "--workers", "2", "--quiet"]
     store = ResultsStore(results)
     proc = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while not any(2 < len(r.records()) < 40 for r in store.folders("momentum") if r.problem() is None):
+    while not any(2 < len(r.records()) < 40 for r in store.folders("momentum") if r.problem() is None
+                  and r.spec().algo == "test-momentum"):
         assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.stderr else ""
         time.sleep(0.01)
     proc.send_signal(signal.SIGKILL)
@@ -119,7 +138,15 @@ def test_a_stateful_out_of_tree_rule_resumes_exactly_after_sigkill(tmp_path, mon
     assert rerun.returncode == 0, rerun.stderr
     assert all(r.status()["attempts"] == 2 for r in cut)  # resumed, not started over
 
-    monkeypatch.syspath_prepend(str(tmp_path))
+    report = subprocess.run([*cli, "report", str(results), "--benchmark", str(preset), "--out", str(tmp_path / "report")],
+                            env=env, capture_output=True, text=True, timeout=120)
+    assert report.returncode == 0, report.stderr
+    text = (tmp_path / "report" / "leaderboard.md").read_text()
+    assert "each configuration beats the preset's reference, lagrangian (pooled" in text
+    table = text.split("beats the preset's reference")[1]
+    assert "| test-momentum | 1 | 0.50 | 0.50 |" in table  # its row in the probability-of-improvement table (a tie here)
+
+    monkeypatch.syspath_prepend(str(site))
     import momentum_rule  # noqa: F401  (registers test-momentum here, for the uninterrupted reference)
 
     try:
@@ -135,3 +162,4 @@ def test_a_stateful_out_of_tree_rule_resumes_exactly_after_sigkill(tmp_path, mon
         assert len({x["lam"] for x in records(reference)[cut[0].path.name]}) > 2  # the state really moved lam
     finally:
         ALGORITHMS._specs.pop("test-momentum", None)
+        sys.modules.pop("momentum_rule", None)

@@ -9,13 +9,13 @@ from pathlib import Path
 import pytest
 from conftest import TINY_PRESET
 
-from suite.checks import plan
-from suite.cli import main
-from suite.execution import record_failure
-from suite.executors import estimated_cost
-from suite.forecast import forecast
-from suite.spec import load_preset
-from suite.store import ResultsStore
+from icrl_bench.suite.checks import plan
+from icrl_bench.suite.cli import main
+from icrl_bench.suite.execution import record_failure
+from icrl_bench.suite.executors import estimated_cost
+from icrl_bench.suite.forecast import forecast
+from icrl_bench.suite.spec import load_preset
+from icrl_bench.suite.store import ResultsStore
 
 
 def _tiny(tmp_path: Path, seeds: int) -> Path:
@@ -76,7 +76,7 @@ def test_status_of_a_missing_store_is_an_error(tmp_path, capsys):
 
 
 def test_set_overrides_budget_and_learner_options_as_new_runs_checked_like_the_preset(tmp_path, finished, capsys):
-    from suite.spec import with_overrides
+    from icrl_bench.suite.spec import with_overrides
 
     preset = load_preset(str(_tiny(tmp_path, 1)))
     changed = with_overrides(preset, ["budget.iterations=2", "env_kwargs.gamma=0.9"])

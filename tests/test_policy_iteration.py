@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from baselines.policy_iteration import policy_iteration, shielded, value_iteration
-from envs.grid import GridEnv
-from envs.tabular import TabularModel
+from icrl_bench.baselines.policy_iteration import policy_iteration, shielded, value_iteration
+from icrl_bench.envs.grid import GridEnv
+from icrl_bench.envs.tabular import TabularModel
 
 
 def _random_model(seed: int, S: int = 12, A: int = 4) -> TabularModel:

@@ -1,6 +1,6 @@
 """The shipped presets run what issue 11 asks: every family on every continuous env (quick), and the lam0 controls."""
 
-from suite.spec import load_preset
+from icrl_bench.suite.spec import load_preset
 
 FAMILIES = {"lagrangian", "al-rl", "reward-shaping", "unconstrained", "safety-layer", "pid-lagrangian"}
 

@@ -18,14 +18,14 @@ from typing import Any
 
 import pytest
 
-from suite.store import ResultsStore
+from icrl_bench.suite.store import ResultsStore
 
 ray = pytest.importorskip("ray")
 psutil = pytest.importorskip("psutil")
 
 pytestmark = pytest.mark.slow
 RAY = Path(sys.executable).with_name("ray")
-CLI = [sys.executable, "-c", "import sys; from suite.cli import main; sys.exit(main())"]
+CLI = [sys.executable, "-c", "import sys; from icrl_bench.suite.cli import main; sys.exit(main())"]
 SEEDS, ITERATIONS = 4, 60
 ONE_THREAD = {var: "1" for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")}
 PRESET = f"""description = "the Ray cluster test: al-rl on an 8x40 grid, about 4 s a run"

@@ -4,12 +4,12 @@ import math
 
 import gymnasium as gym
 
-import envs
-from suite.execution import execute
-from suite.records import IterationRecord
-from suite.registry import ALGORITHMS
-from suite.spec import Budget, RunSpec
-from suite.store import ResultsStore
+from icrl_bench import envs
+from icrl_bench.suite.execution import execute
+from icrl_bench.suite.records import IterationRecord
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import Budget, RunSpec
+from icrl_bench.suite.store import ResultsStore
 
 
 def test_records_carry_the_env_target_of_the_run(tmp_path):

@@ -6,7 +6,7 @@ import textwrap
 
 import pytest
 
-from suite.registry import ALGORITHMS, Registry, RegistryError
+from icrl_bench.suite.registry import ALGORITHMS, Registry, RegistryError
 
 
 def test_builtins_are_registered_with_their_defaults():
@@ -50,9 +50,9 @@ def test_factories_need_defaults_and_names_are_unique():
 def test_out_of_tree_algorithm_through_an_entry_point(tmp_path, monkeypatch):
     """A real installed-style distribution (a .dist-info with entry_points.txt) on sys.path."""
     (tmp_path / "my_algos.py").write_text(textwrap.dedent("""
-        from baselines.multipliers import Multipliers
-        from baselines.outer_loop import MultiplierMethod
-        from suite.registry import ALGORITHMS
+        from icrl_bench.baselines.multipliers import Multipliers
+        from icrl_bench.baselines.outer_loop import MultiplierMethod
+        from icrl_bench.suite.registry import ALGORITHMS
 
         @ALGORITHMS.register("my-penalty")
         def my_penalty(c: float = 2.0):

@@ -16,8 +16,8 @@ import pytest
 from PIL import Image
 from test_reports import add_run  # tests/ is on sys.path under pytest (no __init__.py)
 
-from reports.build import build_report
-from suite.store import ResultsStore
+from icrl_bench.reports.build import build_report
+from icrl_bench.suite.store import ResultsStore
 
 CHROMIUM = "/usr/bin/chromium" if os.path.exists("/usr/bin/chromium") else shutil.which("chromium")
 pytestmark = [pytest.mark.browser, pytest.mark.skipif(CHROMIUM is None, reason="needs Chromium (apt-get install chromium)")]

@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 from scipy import linalg
 
-from reports import stats
-from reports.build import build_report
-from reports.figures import closed_loop, linear_system_figure
-from reports.leaderboard import display_rows, leaderboard
-from suite.records import IterationRecord
-from suite.spec import Budget, RunSpec
-from suite.store import ResultsStore
-from suite.tables import runs_frame
+from icrl_bench.reports import stats
+from icrl_bench.reports.build import build_report
+from icrl_bench.reports.figures import closed_loop, linear_system_figure
+from icrl_bench.reports.leaderboard import display_rows, leaderboard
+from icrl_bench.suite.records import IterationRecord
+from icrl_bench.suite.spec import Budget, RunSpec
+from icrl_bench.suite.store import ResultsStore
+from icrl_bench.suite.tables import runs_frame
 
 K = 4
 
@@ -204,7 +204,7 @@ def test_linear_system_figure_from_lqr_and_a_feasible_gain(tmp_path: Path) -> No
 
 def _cells(board, row: int = 0) -> dict[str, str]:
     """One leaderboard row's cells by column name."""
-    from reports.leaderboard import columns
+    from icrl_bench.reports.leaderboard import columns
 
     return dict(zip(columns(board), display_rows(board)[row], strict=True))
 
@@ -278,8 +278,8 @@ def test_a_configuration_whose_runs_all_failed_ranks_last_and_its_failures_are_l
 
 
 def test_a_preset_report_shows_only_its_current_configurations_unless_asked(tmp_path: Path) -> None:
-    from suite.registry import ALGORITHMS
-    from suite.spec import load_preset
+    from icrl_bench.suite.registry import ALGORITHMS
+    from icrl_bench.suite.spec import load_preset
 
     s = ResultsStore(tmp_path / "r")
     current = [spec for spec in load_preset("tabular").expand(resolve=ALGORITHMS.resolve) if spec.seed == 0][:2]

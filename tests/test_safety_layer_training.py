@@ -9,14 +9,14 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import envs  # noqa: F401
-from baselines.learners import learner_setup
-from baselines.multipliers import Multipliers
-from baselines.safety import SafetyLayer
-from baselines.sb3_buffer import SurrogateReplayBuffer
-from baselines.sb3_solver import SB3Solver
-from suite.context import RunContext
-from suite.spec import Budget, RunSpec
+from icrl_bench import envs  # noqa: F401
+from icrl_bench.baselines.learners import learner_setup
+from icrl_bench.baselines.multipliers import Multipliers
+from icrl_bench.baselines.safety import SafetyLayer
+from icrl_bench.baselines.sb3_buffer import SurrogateReplayBuffer
+from icrl_bench.baselines.sb3_solver import SB3Solver
+from icrl_bench.suite.context import RunContext
+from icrl_bench.suite.spec import Budget, RunSpec
 
 LINEAR = "icrl/LinearSystem-v0"
 STEPS = 400
@@ -73,7 +73,7 @@ def test_buffer_add_takes_the_executed_action_from_info():
 def test_the_numpy_constraint_model_is_the_torch_one():
     import torch
 
-    from baselines.projection import LinearConstraintModel
+    from icrl_bench.baselines.projection import LinearConstraintModel
 
     torch.manual_seed(0)
     model = LinearConstraintModel(obs_dim=3, act_dim=2, n_constraints=2)
@@ -89,9 +89,9 @@ def test_the_numpy_constraint_model_is_the_torch_one():
 
 
 def test_safety_layer_run_differs_from_the_unconstrained_run_in_training_violation(tmp_path):
-    from suite.execution import execute
-    from suite.registry import ALGORITHMS
-    from suite.store import ResultsStore
+    from icrl_bench.suite.execution import execute
+    from icrl_bench.suite.registry import ALGORITHMS
+    from icrl_bench.suite.store import ResultsStore
 
     store = ResultsStore(tmp_path)
     kwargs = {"n_steps": 100, "batch_size": 50, "n_epochs": 2, "policy_kwargs": {"net_arch": [16]}}
@@ -105,8 +105,8 @@ def test_safety_layer_run_differs_from_the_unconstrained_run_in_training_violati
     assert runs["safety-layer"].train_violation < runs["unconstrained"].train_violation
     assert runs["safety-layer"].projected_steps > 0 and math.isnan(runs["unconstrained"].projected_steps)
 
-    from reports.notes import projection_lines
-    from suite.tables import runs_frame
+    from icrl_bench.reports.notes import projection_lines
+    from icrl_bench.suite.tables import runs_frame
 
     lines = projection_lines(runs_frame(store, "t"))
     assert [label for label, _ in lines] == ["safety layer"]  # the layer's effect is in the report, the others' not

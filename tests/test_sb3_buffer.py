@@ -6,15 +6,15 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import envs  # noqa: F401
-from baselines.accounting import AccountingWrapper
-from baselines.learners import learner_class
-from baselines.multipliers import Multipliers
-from baselines.projection import project
-from baselines.sb3_buffer import SurrogateReplayBuffer
-from baselines.sb3_solver import SB3Solver
-from suite.context import RunContext
-from suite.spec import Budget, RunSpec
+from icrl_bench import envs  # noqa: F401
+from icrl_bench.baselines.accounting import AccountingWrapper
+from icrl_bench.baselines.learners import learner_class
+from icrl_bench.baselines.multipliers import Multipliers
+from icrl_bench.baselines.projection import project
+from icrl_bench.baselines.sb3_buffer import SurrogateReplayBuffer
+from icrl_bench.baselines.sb3_solver import SB3Solver
+from icrl_bench.suite.context import RunContext
+from icrl_bench.suite.spec import Budget, RunSpec
 
 LINEAR = "icrl/LinearSystem-v0"
 
@@ -119,7 +119,7 @@ def test_a_pickled_buffer_keeps_only_its_filled_part_and_restores_exactly():
 
 
 def test_evaluation_batches_array_and_dict_observations():
-    from baselines.evaluation import stack_observations
+    from icrl_bench.baselines.evaluation import stack_observations
 
     assert stack_observations([np.zeros(3), np.ones(3)]).shape == (2, 3)
     batch = stack_observations([{"a": np.zeros(2), "b": np.zeros((1, 4))}, {"a": np.ones(2), "b": np.ones((1, 4))}])

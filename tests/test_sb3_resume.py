@@ -3,10 +3,10 @@
 import gymnasium as gym
 import pytest
 
-import envs  # noqa: F401
-from suite.execution import execute
-from suite.spec import Budget, RunSpec
-from suite.store import ResultsStore
+from icrl_bench import envs  # noqa: F401
+from icrl_bench.suite.execution import execute
+from icrl_bench.suite.spec import Budget, RunSpec
+from icrl_bench.suite.store import ResultsStore
 
 TINY = {"policy_kwargs": {"net_arch": [16]}, "batch_size": 16, "safety_pretrain_steps": 40, "safety_epochs": 2}
 CASES = [

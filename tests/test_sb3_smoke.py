@@ -3,11 +3,11 @@
 import gymnasium as gym
 import pytest
 
-import envs  # noqa: F401
-from suite.execution import execute
-from suite.registry import ALGORITHMS
-from suite.spec import Budget, RunSpec
-from suite.store import ResultsStore
+from icrl_bench import envs  # noqa: F401
+from icrl_bench.suite.execution import execute
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import Budget, RunSpec
+from icrl_bench.suite.store import ResultsStore
 
 STEPS = 60
 TINY = {"policy_kwargs": {"net_arch": [16]}, "batch_size": 10, "safety_pretrain_steps": 30, "safety_epochs": 2}
@@ -23,7 +23,7 @@ PARAMS = {"al-rl": {"rho0": 1.0, "c_rho": 1.5}, "reward-shaping": {"c": 1.0}}
 """Non-default parameters where the defaults would not exercise the method (every other algorithm runs on its defaults)."""
 
 
-BUILTIN = [spec.name for spec in ALGORITHMS if spec.factory.__module__.startswith("baselines.")]
+BUILTIN = [spec.name for spec in ALGORITHMS if spec.factory.__module__.startswith("icrl_bench.baselines.")]
 """Every algorithm the suite ships (test modules register throwaway ones of their own)."""
 
 
@@ -53,7 +53,7 @@ def test_algorithm_runs_on_continuous_env(tmp_path, env_id, algo):
 
 @pytest.mark.parametrize("fail", [False, True], ids=["done", "failed"])
 def test_a_run_closes_its_solver_and_with_it_the_evaluation_envs(tmp_path, monkeypatch, fail):
-    from baselines.sb3_solver import SB3Solver
+    from icrl_bench.baselines.sb3_solver import SB3Solver
 
     closed: list[int] = []
     original = SB3Solver.close

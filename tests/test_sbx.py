@@ -13,15 +13,15 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import envs  # noqa: F401
-from baselines.learners import jax_environment, learner_class, learner_names, sbx_installed
-from baselines.multipliers import Multipliers, surrogate
-from baselines.sb3_solver import SB3Solver
-from suite.context import RunContext
-from suite.execution import execute
-from suite.registry import ALGORITHMS
-from suite.spec import Budget, RunSpec
-from suite.store import ResultsStore
+from icrl_bench import envs  # noqa: F401
+from icrl_bench.baselines.learners import jax_environment, learner_class, learner_names, sbx_installed
+from icrl_bench.baselines.multipliers import Multipliers, surrogate
+from icrl_bench.baselines.sb3_solver import SB3Solver
+from icrl_bench.suite.context import RunContext
+from icrl_bench.suite.execution import execute
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import Budget, RunSpec
+from icrl_bench.suite.store import ResultsStore
 
 pytestmark = pytest.mark.skipif(not sbx_installed(), reason="the SBX learners need the `jax` extra")
 
@@ -61,7 +61,7 @@ def test_activation_names_become_flax_functions_for_sbx():
     import flax.linen
     from torch import nn
 
-    from baselines.learners import learner_setup
+    from icrl_bench.baselines.learners import learner_setup
 
     box = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
     tanh = {"policy_kwargs": {"activation_fn": "tanh"}}
@@ -173,7 +173,7 @@ def test_jax_floats_do_not_depend_on_the_cores_a_process_may_use():
 
 
 def test_process_executor_gives_the_serial_sbx_records(tmp_path):
-    from suite.runner import run_benchmark
+    from icrl_bench.suite.runner import run_benchmark
 
     specs = [_spec("sbx:SAC", LINEAR, seed=seed) for seed in (1, 2)]
     serial, process = ResultsStore(tmp_path / "serial"), ResultsStore(tmp_path / "process")
@@ -183,7 +183,7 @@ def test_process_executor_gives_the_serial_sbx_records(tmp_path):
 
 
 def test_list_names_the_sbx_learners(capsys):
-    from suite.cli import main
+    from icrl_bench.suite.cli import main
 
     assert main(["list"]) == 0
     listing = capsys.readouterr().out.split("learners")[1].split("presets:")[0]

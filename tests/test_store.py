@@ -4,13 +4,13 @@ import json
 
 import pytest
 
-from baselines.multipliers import Multipliers
-from baselines.outer_loop import MultiplierMethod
-from suite.execution import execute
-from suite.registry import ALGORITHMS
-from suite.runner import run_benchmark
-from suite.spec import Budget, RunSpec, load_preset
-from suite.store import ResultsStore, atomic_write
+from icrl_bench.baselines.multipliers import Multipliers
+from icrl_bench.baselines.outer_loop import MultiplierMethod
+from icrl_bench.suite.execution import execute
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.runner import run_benchmark
+from icrl_bench.suite.spec import Budget, RunSpec, load_preset
+from icrl_bench.suite.store import ResultsStore, atomic_write
 
 
 def _spec(algo="al-rl", params=None, iterations=6, seed=0, benchmark="t"):
@@ -79,7 +79,7 @@ def test_resume_from_checkpoint_gives_the_uninterrupted_records(tmp_path, broken
     interrupted = _spec(iterations=8, benchmark="t2")
     run = store.run(interrupted)
     algorithm = ALGORITHMS.make("al-rl", **interrupted.params)
-    from suite.context import RunContext
+    from icrl_bench.suite.context import RunContext
 
     gen = algorithm.run(RunContext(interrupted, run.checkpoint_dir))
     records = [next(gen) for _ in range(4)]

@@ -4,13 +4,13 @@ import math
 
 import pytest
 
-from reports.leaderboard import leaderboard
-from suite.execution import execute
-from suite.records import IterationRecord
-from suite.registry import ALGORITHMS
-from suite.spec import Budget, RunSpec
-from suite.store import ResultsStore
-from suite.tables import config_id, iterations_frame, runs_frame
+from icrl_bench.reports.leaderboard import leaderboard
+from icrl_bench.suite.execution import execute
+from icrl_bench.suite.records import IterationRecord
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import Budget, RunSpec
+from icrl_bench.suite.store import ResultsStore
+from icrl_bench.suite.tables import config_id, iterations_frame, runs_frame
 
 
 def test_config_labels_show_rho0_and_whatever_varies(tmp_path):

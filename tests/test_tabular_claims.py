@@ -3,11 +3,11 @@
 import pandas as pd
 import pytest
 
-from suite.registry import ALGORITHMS
-from suite.runner import run_benchmark
-from suite.spec import load_preset
-from suite.store import ResultsStore
-from suite.tables import iterations_frame, runs_frame
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.runner import run_benchmark
+from icrl_bench.suite.spec import load_preset
+from icrl_bench.suite.store import ResultsStore
+from icrl_bench.suite.tables import iterations_frame, runs_frame
 
 
 @pytest.fixture(scope="module")

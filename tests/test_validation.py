@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 from conftest import TINY_PRESET, snapshot
 
-from suite.checks import plan
-from suite.cli import main
-from suite.registry import ALGORITHMS
-from suite.spec import load_preset
+from icrl_bench.suite.checks import plan
+from icrl_bench.suite.cli import main
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import load_preset
 
 
 def _preset(tmp_path: Path, body: str, name: str = "mine") -> Path:
@@ -82,10 +82,10 @@ def test_the_long_presets_run_one_process_per_core_unless_told_otherwise():
 
 @pytest.mark.parametrize(("flag", "used"), [([], "process"), (["--executor", "serial"], "serial")])
 def test_the_preset_executor_is_the_default_and_the_flag_wins(tmp_path, monkeypatch, flag, used):
-    import suite.runner
+    from icrl_bench.suite import runner
 
     seen = {}
-    monkeypatch.setattr(suite.runner, "run_benchmark", lambda specs, store, **kw: seen.update(kw) or suite.runner.Summary())
+    monkeypatch.setattr(runner, "run_benchmark", lambda specs, store, **kw: seen.update(kw) or runner.Summary())
     preset = _preset(tmp_path, _grid(top='seeds = 1\nexecutor = "process"'))
     main(["run", str(preset), "--results", str(tmp_path / "r"), "--quiet", *flag])
     assert seen["executor"] == used
@@ -282,7 +282,7 @@ def test_a_module_that_fails_to_import_leaves_out_only_its_algorithm(tmp_path, f
 
 def test_a_factory_that_raises_leaves_out_only_its_algorithm(tmp_path, finished, plugin_dir, capsys):
     (plugin_dir / "user_raises.py").write_text(textwrap.dedent("""
-        from suite.registry import register
+        from icrl_bench.suite.registry import register
 
         @register("user-raises")
         def user_raises(c: float = 1.0):

@@ -19,7 +19,7 @@ import gymnasium as gym
 import pytest
 from gymnasium.envs.registration import EnvSpec
 
-import envs  # noqa: F401  (registers the icrl/ ids)
+from icrl_bench import envs  # noqa: F401  (registers the icrl/ ids)
 
 MAX_OVERHEAD = 0.05
 HIGHWAY_MIN_RATE = 200.0
@@ -51,7 +51,7 @@ def _spec(entry_point: str, steps: int) -> EnvSpec:
 
 
 CASES = {
-    "icrl/LinearSystem-v0": Case(lambda: gym.make(_spec("envs.linear_system:LQREnv", 50)),
+    "icrl/LinearSystem-v0": Case(lambda: gym.make(_spec("icrl_bench.envs.linear_system:LQREnv", 50)),
                                  lambda: gym.make("icrl/LinearSystem-v0"), 4000, 21, raw_name="LQREnv (no constraint)",
                                  max_overhead=0.15),  # a ~1.6 us step: building the two info entries alone is ~0.1 us
     "icrl/ConstrainedPendulum-v1": Case(lambda: gym.make("Pendulum-v1"),  # Pendulum-v1's own starts: the same trajectories
@@ -60,7 +60,7 @@ CASES = {
     "icrl/ConstrainedHalfCheetah-v0": Case(lambda: gym.make("HalfCheetah-v5"),
                                            lambda: gym.make("icrl/ConstrainedHalfCheetah-v0"), 1000, 9, "mujoco",
                                            raw_name="HalfCheetah-v5"),
-    "icrl/ConstrainedHighway-v0": Case(lambda: gym.make(_spec("envs.highway:FastHighwayEnv", 30)),
+    "icrl/ConstrainedHighway-v0": Case(lambda: gym.make(_spec("icrl_bench.envs.highway:FastHighwayEnv", 30)),
                                        lambda: gym.make("icrl/ConstrainedHighway-v0"), 150, 7, "highway_env",
                                        raw_name="FastHighwayEnv (same config, no constraint)"),
 }
@@ -130,7 +130,7 @@ def test_env_throughput_raw_vs_constrained(benchmark: pytest.FixtureRequest, tab
 def test_highway_throughput_ladder(benchmark: pytest.FixtureRequest) -> None:
     """What each of the task's changes to highway-fast-v0 buys (the README's table), random actions, CPU time."""
     pytest.importorskip("highway_env")
-    from envs.highway import FastHighwayEnv
+    from icrl_bench.envs.highway import FastHighwayEnv
 
     ladder = [("highway-fast-v0 as shipped (20 vehicles, pandas Kinematics)", lambda: gym.make("highway-fast-v0"), 200),
               ("+ numpy Kinematics observation", lambda: FastHighwayEnv(config={"vehicles_count": 20, "action": {

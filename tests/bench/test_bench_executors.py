@@ -31,7 +31,7 @@ budget = {{ iterations = 60 }}
 
 def _run(preset: Path, results: Path, *extra: str, env: dict[str, str] | None = None) -> float:
     start = time.perf_counter()
-    command = [sys.executable, "-c", "import sys; from suite.cli import main; sys.exit(main())",
+    command = [sys.executable, "-c", "import sys; from icrl_bench.suite.cli import main; sys.exit(main())",
                "run", str(preset), "--results", str(results), "--quiet", *extra]
     done = subprocess.run(command, env={**os.environ, **(env or {})}, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0 and f"done {RUNS}," in done.stderr, done.stderr

@@ -15,14 +15,14 @@ import pytest
 import torch
 from stable_baselines3.common.monitor import Monitor
 
-import envs  # noqa: F401
-from baselines.learners import learner_setup
-from baselines.multipliers import Multipliers
-from baselines.outer_loop import _outer_loop
-from baselines.solver import make_solver
-from envs.targets import target_of
-from suite.context import RunContext
-from suite.spec import Budget, RunSpec
+from icrl_bench import envs  # noqa: F401
+from icrl_bench.baselines.learners import learner_setup
+from icrl_bench.baselines.multipliers import Multipliers
+from icrl_bench.baselines.outer_loop import _outer_loop
+from icrl_bench.baselines.solver import make_solver
+from icrl_bench.envs.targets import target_of
+from icrl_bench.suite.context import RunContext
+from icrl_bench.suite.spec import Budget, RunSpec
 
 STEPS = {"DQN": 600, "PPO": 12000}
 """Env steps per side (2 outer iterations of half each); 3,000 where not listed (highway's simulator is slow; PPO is

@@ -13,8 +13,8 @@ import gymnasium as gym
 import pytest
 from test_bench_learners import PENDULUM, _bare, _suite
 
-from baselines.learners import sbx_installed
-from suite.spec import load_preset
+from icrl_bench.baselines.learners import sbx_installed
+from icrl_bench.suite.spec import load_preset
 
 pytestmark = pytest.mark.skipif(not sbx_installed(), reason="the SBX learners need the `jax` extra")
 
@@ -77,7 +77,7 @@ def test_suite_overhead_over_bare_sbx(benchmark, tmp_path_factory, learner):
 
 def _preset_learner(name: str) -> tuple[str, str, dict]:
     """(env id, SB3 learner, learner_kwargs) of the preset's first deep experiment."""
-    from suite.registry import ALGORITHMS
+    from icrl_bench.suite.registry import ALGORITHMS
 
     spec = next(s for s in load_preset(name).expand(resolve=ALGORITHMS.resolve) if s.learner != "policy-iteration")
     return spec.env_id, spec.learner.removeprefix("sbx:"), dict(spec.learner_kwargs)  # SB3 twin of an SBX preset

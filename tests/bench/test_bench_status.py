@@ -4,12 +4,12 @@ the same store (`runs_frame`, which parses every run's records) as the ratio's y
 import shutil
 import time
 
-from suite.execution import execute
-from suite.registry import ALGORITHMS
-from suite.spec import RunSpec, load_preset
-from suite.status import store_status
-from suite.store import ResultsStore
-from suite.tables import runs_frame
+from icrl_bench.suite.execution import execute
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import RunSpec, load_preset
+from icrl_bench.suite.status import store_status
+from icrl_bench.suite.store import ResultsStore
+from icrl_bench.suite.tables import runs_frame
 
 RUNS = 1000
 

@@ -2,9 +2,9 @@
 
 from pathlib import Path
 
-from suite.context import RunContext
-from suite.registry import ALGORITHMS
-from suite.spec import load_preset
+from icrl_bench.suite.context import RunContext
+from icrl_bench.suite.registry import ALGORITHMS
+from icrl_bench.suite.spec import load_preset
 
 
 def _sweep(tmp: Path) -> tuple[int, int]:
