@@ -12,6 +12,7 @@ import pytest
 from icrl_bench import envs  # noqa: F401
 from icrl_bench.baselines.learners import learner_setup
 from icrl_bench.baselines.multipliers import Multipliers
+from icrl_bench.baselines.projection import project
 from icrl_bench.baselines.safety import SafetyLayer
 from icrl_bench.baselines.sb3_buffer import SurrogateReplayBuffer
 from icrl_bench.baselines.sb3_solver import SB3Solver
@@ -152,3 +153,31 @@ def test_a_learned_safety_layer_fits_on_random_actions_and_loads_back_identicall
     assert np.array_equal(train.action(proposal), ev.action(proposal))  # the same weights, the same projection
     c, w = layer._fn(obs)
     assert c.shape == (1,) and w.shape == (1, 1)  # one constraint (h = max_i z_i), one action
+
+
+@pytest.mark.parametrize(("policy", "plain_cost", "safe_cost"), [("zero", 37.0, 73.0), ("lqr", 0.2974, 7.1572)])
+def test_the_one_step_layer_removes_z1_violation_on_the_linear_system_and_adds_z2_violation(policy, plain_cost,
+                                                                                            safe_cost):
+    """Why the exact safety layer violates more than the unconstrained learner here: z_2' = -z_1 + z_2 does not depend
+    on the action (its row of W is 0), so the one-step projection can only keep z_1' = z_2 + a <= 0, and the more
+    negative z_1 it makes, the larger the next z_2' = z_2 - z_1. A property of Dalal et al.'s myopic layer on a
+    constraint of relative degree 2, not of the code. One 50-step episode from the fixed start (the README's figures)."""
+    env = gym.make(LINEAR).unwrapped
+    gain = env.lqr_gain()
+
+    def rollout(projected: bool) -> tuple[float, float, float]:
+        env.reset(seed=0)
+        z1 = z2 = cost = 0.0
+        for _ in range(50):
+            a = np.zeros(1) if policy == "zero" else (gain @ env.state).reshape(1)
+            if projected:
+                c, w = env.next_constraint_model()
+                a = np.clip(project(a, np.asarray(c), np.asarray(w)), -2.0, 2.0)
+            info = env.step(a.astype(np.float32))[-1]
+            z1, z2, cost = z1 + max(env.state[0], 0.0), z2 + max(env.state[1], 0.0), cost + info["cost"]
+        return z1, z2, cost
+
+    (plain_z1, plain_z2, plain), (safe_z1, safe_z2, safe) = rollout(False), rollout(True)
+    assert safe_z1 == 0.0 < plain_z1  # the constraint the action reaches in one step is kept
+    assert safe_z2 > plain_z2  # the one it cannot reach gets worse, and so does the violation
+    assert (plain, safe) == (pytest.approx(plain_cost, abs=1e-4), pytest.approx(safe_cost, abs=1e-4))
