@@ -30,10 +30,16 @@ def test_pendulum_runs_the_lam0_matched_lagrangian_for_each_rho0_on_both_costs()
     for exp in experiments:
         expected, found = _lam0_controls(exp)
         assert expected == found and len(found) >= 1
-    assert [a["name"] for a in experiments[0]["algo"]] == [a["name"] for a in experiments[1]["algo"]]
+    indicator, depth = ([a["name"] for a in exp["algo"]] for exp in experiments)
+    # the same families on both costs; the per-rollout Lagrangians on the continuous one only (to fit 45 minutes)
+    assert [n for n in depth if n not in indicator] == ["pid-lagrangian"]
+    assert sorted(set(indicator)) == sorted(set(depth) - {"pid-lagrangian"})
+    per_rollout = [a for a in experiments[1]["algo"] if {"dual_every", "every"} & set(a.get("params", {}))]
+    assert sorted(a["name"] for a in per_rollout) == ["lagrangian", "pid-lagrangian"]
 
 
-def test_linear_names_its_safety_model():
+def test_linear_runs_the_per_rollout_lagrangians_beside_the_claims_configurations():
     (exp,) = load_preset("linear").experiments
-    models = [a.get("learner_kwargs", {}).get("safety_model") for a in exp["algo"] if a["name"] == "safety-layer"]
-    assert models == ["exact"]  # the learned one is cut to fit 10 seeds in 45 minutes (see the preset's description)
+    assert sorted(a["name"] for a in exp["algo"]) == ["al-rl", "lagrangian", "lagrangian", "pid-lagrangian",
+                                                       "reward-shaping"]  # unconstrained and safety layer cut (45 min)
+    assert [a["params"]["dual_every"] for a in exp["algo"] if "dual_every" in a.get("params", {})] == [1000]
