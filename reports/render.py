@@ -70,7 +70,7 @@ class BenchmarkSection:
         if not self.reference:
             return "The preset names no `reference`, so no configuration is compared against one."
         return (f"Probability that each configuration beats the preset's reference, {self.reference} (pooled over its "
-                f"runs on each env); 0.5 is a tie.")
+                f"runs on each env and env_kwargs); 0.5 is a tie.")
 
 
 @dataclass

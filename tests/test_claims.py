@@ -227,6 +227,27 @@ def test_the_improvement_table_compares_every_configuration_against_the_presets_
     assert improvement_frame(frame, {}, reps=50).empty  # no reference: no table
 
 
+def test_the_improvement_table_and_its_normalisation_stay_within_an_env_variant():
+    """Another cost is another task in other units: the depth configuration is compared with the reference's depth
+    runs only (pooled with the indicator runs, whose violation is ten times larger, it would look better)."""
+    from icrl_bench.reports.aggregate import improvement_frame, normalised
+
+    def run(algo: str, cost: str, seed: int, violation: float) -> dict:
+        return {**_run(algo, {"lr": 1.0}, seed, 3.0, violation, env="icrl/ConstrainedPendulum-v1"),
+                "env_kwargs": {"cost": cost}, "config": f"{algo} env.cost={cost}"}
+
+    rows = [run("lagrangian", "indicator", s, 1000.0 + s) for s in range(3)]
+    rows += [run("lagrangian", "depth", s, 100.0 + s) for s in range(3)]
+    rows += [run("pid-lagrangian", "depth", s, 200.0 + s) for s in range(3)]  # violates more than the depth reference
+    frame = pd.DataFrame(rows).assign(run_id=[f"r{i}" for i in range(len(rows))])
+    reference = frozenset(frame.run_id[frame.algo == "lagrangian"])
+    got = improvement_frame(frame, {"b": reference}, reps=50)
+    assert got.config.tolist() == ["pid-lagrangian env.cost=depth"] and got.tasks.tolist() == [1]
+    assert got.p_violation.tolist() == [0.0]  # worse than the depth reference (pooled, it would read 0.5)
+    norm = normalised(frame)
+    assert norm[norm.env_kwargs.map(lambda k: k["cost"] == "depth")].norm_violation.max() == 1.0  # its own peak
+
+
 def test_an_al_rl_spec_without_rho0_takes_the_rho_its_first_record_ran_with():
     rows = _grid(lambda r, s: 10 - 4 * r + 0.1 * s)
     for row in rows:
