@@ -12,6 +12,7 @@ import torch
 
 from icrl_bench.baselines.learners import SuiteOptions
 from icrl_bench.baselines.projection import LinearConstraintModel, ModelFn, ProjectionWrapper, collect_random, save_model
+from icrl_bench.suite.env_check import first_step_info
 from icrl_bench.suite.errors import did_you_mean
 from icrl_bench.suite.spec import RunSpec
 
@@ -80,12 +81,7 @@ class SafetyLayer:
         if opts.safety_model == "exact":
             exact_model(env.unwrapped, spec.env_id)
             return
-        probe = gym.make(spec.env_id, **spec.env_kwargs)
-        try:
-            probe.reset(seed=spec.seed)
-            info = probe.step(probe.action_space.sample())[-1]
-        finally:
-            probe.close()
+        info = first_step_info(spec)
         key = opts.safety_signal.removeprefix("-")
         if key not in info:
             numeric = sorted(k for k, v in info.items() if np.asarray(v).dtype.kind in "fiub")

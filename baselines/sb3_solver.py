@@ -112,7 +112,7 @@ class SB3Solver:
         if ctx.learner_logs and ctx.log_dir is not None:  # the run's own folder: one log per run (per attempt)
             self.model.set_logger(configure(str(ctx.log_dir), list(ctx.learner_logs)))
         self.eval_episodes, self.eval_every = spec.budget.eval_episodes, spec.budget.eval_every
-        self.k, self.target_steps, self.pretrained = 0, 0, not safety_layer
+        self.k, self.target_steps = 0, 0
         self.acc.gamma = float(getattr(self.model, "gamma", 0.99))
         self.rule: MultiplierRule = Multipliers(dual_update=False)
         self.lam, self.rho, self.iteration_start = 0.0, 0.0, 0
@@ -143,8 +143,8 @@ class SB3Solver:
         rule moves every `update_every` steps of the iteration. Returns the rule as training left it."""
         self.rule = rule
         self._set_weights(rule.lam, rule.rho)
-        if not self.pretrained:
-            self._pretrain_safety_layer()
+        if self.safety is not None and not self.safety.fitted:
+            self.safety.fit(self.acc, self.seed)  # random-action steps of a learned model count as training
             if self.eval_every and self.acc.steps and self.acc.steps % self.eval_every == 0:
                 self.log_curve()
         self.iteration_start = self.acc.steps
@@ -174,12 +174,6 @@ class SB3Solver:
         self.rule = self.rule.updated_in_learner(costs)  # type: ignore[attr-defined]  # an InLearnerRule: it has update_every
         self._set_weights(self.rule.lam, self.rule.rho)
 
-    def _pretrain_safety_layer(self) -> None:
-        """Fit (or take from the env) the next-step constraint model; random-action steps count as training."""
-        assert self.safety is not None
-        self.safety.fit(self.acc, self.seed)
-        self.pretrained = True
-
     def log_curve(self) -> None:
         """Evaluate now and hand the row to the run's curve log."""
         ev = self.evaluate()
@@ -195,7 +189,7 @@ class SB3Solver:
         if self._cached is not None and self._cached[0] == self.acc.steps and not final:
             return self._cached[1]
         t0 = time.perf_counter()
-        ev, rollout = evaluate(self.model, self.eval_envs, float(getattr(self.model, "gamma", 0.99)), keep_rollout=final)
+        ev, rollout = evaluate(self.model, self.eval_envs, self.acc.gamma, keep_rollout=final)
         self._cached = (self.acc.steps, ev)
         if rollout:
             self.ctx.save_artifact(ROLLOUT_FILE, "".join(json.dumps(r) + "\n" for r in rollout))
@@ -212,7 +206,8 @@ class SB3Solver:
             self.model.save_replay_buffer(path / "replay.pkl")
         if self.safety is not None:
             self.safety.save(path)
-        state = {"k": self.k, "target_steps": self.target_steps, "pretrained": self.pretrained,
+        pretrained = self.safety is None or self.safety.fitted
+        state = {"k": self.k, "target_steps": self.target_steps, "pretrained": pretrained,
                  "projected_steps": self.projected_steps, **self.acc.counters()}
         (path / "sb3_solver.json").write_text(json.dumps(state))
         rng = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
@@ -226,12 +221,12 @@ class SB3Solver:
         if self.off_policy:
             self.model.load_replay_buffer(path / "replay.pkl")
         state = json.loads((path / "sb3_solver.json").read_text())
-        self.k, self.target_steps, self.pretrained = state["k"], state["target_steps"], state["pretrained"]
+        self.k, self.target_steps = state["k"], state["target_steps"]
         self.acc.steps, self.acc.violation = state["steps"], state["violation"]
         self.acc.violation_steps = state["violation_steps"]
         if self.proj is not None:
             self.proj.projected_steps = state.get("projected_steps", 0)
-        if self.safety is not None and self.pretrained:
+        if self.safety is not None and state["pretrained"]:
             self.safety.load(path, self.acc)
         rng = pickle.loads((path / "rng.pkl").read_bytes())
         torch.set_rng_state(rng["torch"])

@@ -91,7 +91,7 @@ def check_solver(spec: RunSpec, safety_layer: bool = False) -> None:
     _CHECKED.add(key)
 
 
-def check_any_algorithm(spec: RunSpec, algorithm: Any) -> None:
+def check_any_algorithm(algorithm: Any, spec: RunSpec) -> None:
     """The registry's default pre-flight, for an algorithm without a `check` of its own: its learner and options, as
     the built-in inner solvers would take them (with a safety layer where its `safety_layer` is true)."""
     check_solver(spec, bool(getattr(algorithm, "safety_layer", False)))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 from icrl_bench.suite.env_check import check_env
@@ -123,13 +124,13 @@ def _check_solvers(preset: Preset, specs: list[RunSpec], built: dict[str, Any]) 
     seen: set[str] = set()
     bad_envs: set[str] = set()
 
-    def ask(key: str, check: Callable[[], None], spec: RunSpec) -> bool:
-        """Run `check` once per `key`; False (and the problem said) when it raised."""
+    def ask(key: str, check: Callable[[RunSpec], None], spec: RunSpec) -> bool:
+        """Run `check(spec)` once per `key`; False (and the problem said) when it raised."""
         if key in seen:
             return True
         seen.add(key)
         try:
-            check()
+            check(spec)
         except Exception as exc:  # whatever the env or the learner rejects, said before any training
             ours = isinstance(exc, KeyError | TypeError | ValueError)
             problems.append(f"{preset.locate(spec)}: {exc if ours else f'{type(exc).__name__}: {exc}'}")
@@ -138,16 +139,13 @@ def _check_solvers(preset: Preset, specs: list[RunSpec], built: dict[str, Any]) 
 
     for spec in specs:
         env_key = json_key([spec.env_id, spec.env_kwargs])
-        if env_key in bad_envs or not ask(env_key, lambda s=spec: check_env(s), spec):
+        if env_key in bad_envs or not ask(env_key, check_env, spec):
             bad_envs.add(env_key)  # the env itself is wrong: an algorithm's check would only repeat it
             continue
         algorithm = built.get(json_key([spec.algo, spec.params]))
-        if algorithm is None:
-            continue
-        run_key = json_key([spec.algo, spec.params, env_key, spec.learner, spec.learner_kwargs, spec.budget])
-        own, default = getattr(algorithm, "check", None), ALGORITHMS.default_check
-        if own is not None:
-            ask(run_key, lambda s=spec, c=own: c(s), spec)
-        elif default is not None:
-            ask(run_key, lambda s=spec, a=algorithm, d=default: d(s, a), spec)
+        default = ALGORITHMS.default_check
+        check = getattr(algorithm, "check", None) or (partial(default, algorithm) if default and algorithm else None)
+        if check is not None:
+            run_key = json_key([spec.algo, spec.params, env_key, spec.learner, spec.learner_kwargs, spec.budget])
+            ask(run_key, check, spec)
     return problems

@@ -33,10 +33,9 @@ def check_env_id(spec: RunSpec) -> None:
                                 f"Valid: {', '.join(valid)}.")
 
 
-def check_env(spec: RunSpec) -> None:
-    """Make the env of `spec` and step it once, as a run would; raise on an unknown env or option, an env that cannot
-    be made, and one whose step() reports no info["constraint"] / info["cost"]."""
-    check_env_id(spec)
+def first_step_info(spec: RunSpec) -> dict:
+    """The info of one random step of the env of `spec` after a reset with its seed (raises SpecError when the env
+    cannot be made): what the pre-flight checks read of an env."""
     try:
         env = gym.make(spec.env_id, **spec.env_kwargs)
     except Exception as exc:
@@ -44,9 +43,16 @@ def check_env(spec: RunSpec) -> None:
                         f"{type(exc).__name__}: {exc}") from exc
     try:
         env.reset(seed=spec.seed)
-        info = env.step(env.action_space.sample())[-1]
+        return env.step(env.action_space.sample())[-1]
     finally:
         env.close()
+
+
+def check_env(spec: RunSpec) -> None:
+    """Make the env of `spec` and step it once, as a run would; raise on an unknown env or option, an env that cannot
+    be made, and one whose step() reports no info["constraint"] / info["cost"]."""
+    check_env_id(spec)
+    info = first_step_info(spec)
     missing = " nor ".join(f'info["{key}"]' for key in ("constraint", "cost") if key not in info)
     if missing:
         raise SpecError(f"env `{spec.env_id}` reports no {missing} from step(), so `{spec.algo}` cannot see the "

@@ -53,7 +53,7 @@ class Registry:
         self._specs: dict[str, AlgorithmSpec] = {}
         self._group, self._builtin, self._loaded = group, builtin, False
         self.import_errors: dict[str, str] = {}  # module -> "Type: message" of each out-of-tree module that failed
-        self.default_check: Callable[[RunSpec, Algorithm], None] | None = None
+        self.default_check: Callable[[Algorithm, RunSpec], None] | None = None
         """The pre-flight of an algorithm that has no `check(spec)` of its own: set by the built-in package (the inner
         solver's build, with a safety layer where the algorithm's `safety_layer` is true), so the core names none."""
 
