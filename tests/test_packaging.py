@@ -3,6 +3,7 @@ installs holds nothing else at its top level."""
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -15,8 +16,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.mark.slow
 def test_the_wheel_installs_one_import_name_and_the_script(tmp_path):
+    # built from a copy, so that setuptools' build/ folder lands in tmp_path and not in the checkout
+    source = tmp_path / "source"
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(".git", ".tox", "results", "build", "*.egg-info",
+                                                                 "__pycache__", "figures", "*.html"))
     build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
-                            str(tmp_path), str(ROOT)], capture_output=True, text=True)
+                            str(tmp_path), str(source)], capture_output=True, text=True)
     if build.returncode and "No module named" in build.stderr:
         pytest.skip(f"cannot build a wheel here: {build.stderr.strip().splitlines()[-1]}")
     assert build.returncode == 0, build.stderr
