@@ -9,32 +9,38 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from icrl_bench.baselines.sb3_buffer import cost_of
 from icrl_bench.baselines.solver import Evaluation
+from icrl_bench.envs.costs import cost_of, costs_of, declared_constraints
 from icrl_bench.envs.targets import eval_seed
 
 
 def evaluate(model: BaseAlgorithm, envs: list[gym.Env], gamma: float,
              keep_rollout: bool = False) -> tuple[Evaluation, list[dict[str, float]]]:
     """The deterministic policy on `envs` (episode i from evaluation start i): the mean return, sum_t Relu(g) and
-    sum_t gamma^t Relu(g), and, with `keep_rollout`, the first episode's steps (see `rollout_row`)."""
-    n = len(envs)
+    sum_t gamma^t Relu(g) (each constraint's, with m > 1), and, with `keep_rollout`, the first episode's steps (see
+    `rollout_row`)."""
+    n, m = len(envs), declared_constraints(envs[0])
     obs = [env.reset(seed=eval_seed(i))[0] for i, env in enumerate(envs)]
-    ret, viol, dviol = np.zeros(n), np.zeros(n), np.zeros(n)
+    ret = np.zeros(n)
+    viol, dviol = (np.zeros(n), np.zeros(n)) if m == 1 else (np.zeros((n, m)), np.zeros((n, m)))
+    cost_fn = cost_of if m == 1 else costs_of
     active, disc, t, rollout = list(range(n)), 1.0, 0, []
     while active:
         actions, _ = model.predict(stack_observations([obs[i] for i in active]), deterministic=True)
         running = []
         for i, action in zip(active, actions, strict=True):
             obs[i], reward, terminated, truncated, info = envs[i].step(action)
-            cost = cost_of(info)
+            cost = cost_fn(info)
             ret[i], viol[i], dviol[i] = ret[i] + float(reward), viol[i] + cost, dviol[i] + disc * cost
             if keep_rollout and i == 0:
                 rollout.append(rollout_row(t, info))
             if not (terminated or truncated):
                 running.append(i)
         active, disc, t = running, disc * gamma, t + 1
-    ev = Evaluation(ret=float(ret.mean()), violation=float(viol.mean()), discounted_violation=float(dviol.mean()))
+    if m == 1:
+        ev = Evaluation(ret=float(ret.mean()), violation=float(viol.mean()), discounted_violation=float(dviol.mean()))
+    else:
+        ev = Evaluation.of(ret.mean(), viol.mean(axis=0), dviol.mean(axis=0))
     return ev, rollout
 
 

@@ -23,6 +23,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from torch import nn
 
+from icrl_bench.baselines.projection import PROJECTIONS
 from icrl_bench.suite.errors import RegistryError, unknown
 
 _ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU, "gelu": nn.GELU}
@@ -47,6 +48,7 @@ class SuiteOptions:
     safety_pretrain_steps: int = 1000
     safety_epochs: int = 30
     safety_margin: float = 0.0
+    safety_projection: str = "closed-form"
 
 
 def jax_cache_dir(environ: Mapping[str, str] = os.environ) -> Path:
@@ -216,4 +218,6 @@ def learner_setup(name: str, raw: dict[str, Any], action_space: gym.Space) -> tu
         kwargs["action_noise"] = noise(mean=np.zeros(dim), sigma=opts.action_noise_std * np.ones(dim))
     if opts.safety_model not in ("learned", "exact"):
         raise unknown("safety_model", opts.safety_model, ["learned", "exact"])
+    if opts.safety_projection not in PROJECTIONS:
+        raise unknown("safety_projection", opts.safety_projection, list(PROJECTIONS))
     return cls, opts, kwargs

@@ -1,21 +1,63 @@
 """The multiplier rules of Algorithm 1: the surrogate reward, the interface every rule meets (and the optional one for
-updates inside the inner learner), and the dual / penalty rule of AL-RL and its special cases."""
+updates inside the inner learner), and the dual / penalty rule of AL-RL and its special cases.
+
+With m > 1 constraints the multiplier is a vector, one lam_i per constraint (a tuple; a float for m = 1, so every
+single-constraint result is computed exactly as before), and the quadratic penalty rho is shared by all of them."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from typing import Any, Protocol
 
 import numpy as np
 
 from icrl_bench.baselines.solver import Evaluation
-from icrl_bench.suite.errors import check_range
+from icrl_bench.suite.errors import ParameterError, check_range
+
+Lam = float | tuple[float, ...]
+"""A multiplier: a float for one constraint, one float per constraint (a tuple) for several."""
 
 
-def surrogate(reward: np.ndarray | float, cost: np.ndarray | float, lam: float, rho: float) -> np.ndarray | float:
-    """Eq. 8: r + lam * Relu(g) - (rho / 2) * Relu(g)^2, with `cost` = Relu(g); floats or broadcasting arrays."""
+def surrogate(reward: np.ndarray | float, cost: np.ndarray | float, lam: Lam, rho: float) -> np.ndarray | float:
+    """Eq. 8: r + lam * Relu(g) - (rho / 2) * Relu(g)^2, with `cost` = Relu(g); floats or broadcasting arrays.
+    With a vector `lam` (m constraints) the last axis of `cost` holds the constraints and both terms sum over it."""
+    if isinstance(lam, tuple):
+        c = np.asarray(cost, dtype=float)
+        return reward + c @ np.asarray(lam) - 0.5 * rho * np.sum(c * c, axis=-1)
     return reward + lam * cost - 0.5 * rho * cost * cost
+
+
+def as_lam(value: float | Sequence[float] | np.ndarray) -> Lam:
+    """A multiplier in its canonical form: a float, or a tuple of floats for several constraints."""
+    if np.ndim(value) == 0:
+        return float(value)  # type: ignore[arg-type]
+    return tuple(float(v) for v in np.asarray(value, dtype=float).ravel())
+
+
+def broadcast_lam(lam: Lam, constraints: int, name: str = "lam") -> Lam:
+    """`lam` for an env with `constraints` constraints: a float stands for the same value on each; a vector must have
+    one entry per constraint."""
+    if isinstance(lam, tuple):
+        if constraints == 1 and len(lam) == 1:
+            return lam[0]
+        if len(lam) != constraints:
+            raise ParameterError(f"`{name}` has {len(lam)} entries, one per constraint, but the env has {constraints} "
+                                 f"constraint{'s' if constraints > 1 else ''}: give {constraints} entries, or one number")
+        return lam
+    return lam if constraints == 1 else (lam,) * constraints
+
+
+def dual_step(lam: Lam, lr: float, violation: float | Sequence[float]) -> Lam:
+    """lam_i <- min(0, lam_i - lr * violation_i), for each constraint (Algorithm 1's dual ascent)."""
+    if isinstance(lam, tuple):
+        return tuple(min(0.0, l_i - lr * v) for l_i, v in zip(lam, violation, strict=True))  # type: ignore[arg-type]
+    return min(0.0, lam - lr * float(violation))  # type: ignore[arg-type]
+
+
+def total(lam: Lam) -> float:
+    """The multiplier summed over the constraints (itself for one constraint): the record's scalar `lam`."""
+    return float(sum(lam)) if isinstance(lam, tuple) else lam
 
 
 class MultiplierRule(Protocol):
@@ -24,8 +66,9 @@ class MultiplierRule(Protocol):
     plain JSON data, so that a resumed run continues exactly (any rule, with any state of its own)."""
 
     @property
-    def lam(self) -> float:
-        """The multiplier (<= 0) of Relu(g) in the surrogate r + lam*Relu(g) - rho/2*Relu(g)^2."""
+    def lam(self) -> Lam:
+        """The multiplier (<= 0) of Relu(g) in the surrogate r + lam*Relu(g) - rho/2*Relu(g)^2 (one per constraint
+        where the env has several, see `ConstraintAware`)."""
         ...
 
     @property
@@ -46,14 +89,41 @@ class MultiplierRule(Protocol):
         ...
 
 
+class ConstraintAware(MultiplierRule, Protocol):
+    """A rule that can weigh several constraints apart (one multiplier each). The outer loop asks it for the env's
+    number of constraints m before the first iteration; a rule without this member runs only on envs with one."""
+
+    def for_constraints(self, m: int) -> MultiplierRule:
+        """This rule with one multiplier per constraint (itself for m = 1)."""
+        ...
+
+
+def for_constraints(rule: MultiplierRule, m: int) -> MultiplierRule:
+    """`rule` set up for an env with m constraints; a rule that knows only one constraint is refused where m > 1."""
+    method = getattr(rule, "for_constraints", None)
+    if method is not None:
+        return method(m)
+    if m > 1:
+        raise ParameterError(f"the multiplier rule {type(rule).__name__} has one multiplier, but the env has {m} "
+                             f"constraints: give it a `for_constraints(m)` (see ConstraintAware)")
+    return rule
+
+
 @dataclass(frozen=True)
 class TrainingCosts:
     """The inner learner's training episodes that ended since the rule's last in-learner update: their mean
-    sum_t gamma^t Relu(g), mean sum_t Relu(g), and how many there were (at least one)."""
+    sum_t gamma^t Relu(g), mean sum_t Relu(g) (summed over the constraints), how many there were (at least one), and
+    with several constraints the mean discounted violation of each."""
 
     discounted_violation: float
     violation: float
     episodes: int
+    discounted_violations: tuple[float, ...] = ()
+
+    @property
+    def discounted_each(self) -> float | tuple[float, ...]:
+        """The discounted violation per constraint (the float itself for one constraint)."""
+        return self.discounted_violations or self.discounted_violation
 
 
 class InLearnerRule(MultiplierRule, Protocol):
@@ -86,10 +156,11 @@ class Multipliers:
     Update after each outer iteration: lam <- min(0, lam - lr * E[sum_t gamma^t Relu(g)]), rho <- c_rho * rho.
     With `dual_every` > 0 the lam step is taken inside the learner instead, every `dual_every` training steps, from
     the training episodes' mean sum_t gamma^t Relu(g) (PPO-Lagrangian's per-rollout update); rho still moves per
-    outer iteration.
+    outer iteration. With m constraints lam is a vector and each lam_i steps on its own constraint's violation;
+    rho is one penalty for all.
     """
 
-    lam: float = 0.0
+    lam: Lam = 0.0
     rho: float = 0.0
     c_rho: float = 1.0
     lr: float = 0.01
@@ -97,7 +168,8 @@ class Multipliers:
     dual_every: int = 0
 
     def __post_init__(self) -> None:
-        check_range("lam", self.lam, self.lam <= 0, "<= 0 (the multiplier of a <= 0 constraint)")
+        object.__setattr__(self, "lam", as_lam(self.lam))  # a checkpoint's JSON list comes back as a tuple
+        check_range("lam", self.lam, bool(np.all(np.asarray(self.lam) <= 0)), "<= 0 (the multiplier of a <= 0 constraint)")
         check_range("rho", self.rho, self.rho >= 0, ">= 0 (the quadratic penalty)")
         check_range("c_rho", self.c_rho, self.c_rho >= 1, ">= 1 (the penalty grows as rho <- c_rho * rho)")
         check_range("lr", self.lr, self.lr > 0, "> 0 (the dual ascent step)")
@@ -112,15 +184,18 @@ class Multipliers:
         """The surrogate reward for task reward `reward` and violation `cost` = Relu(g) (arrays broadcast)."""
         return surrogate(reward, cost, self.lam, self.rho)
 
+    def for_constraints(self, m: int) -> Multipliers:
+        return replace(self, lam=broadcast_lam(self.lam, m))
+
     def updated(self, evaluation: Evaluation) -> Multipliers:
         """The multipliers for the next outer iteration, from E[sum_t gamma^t Relu(g)] of the new policy."""
         outer = self.dual_update and not self.dual_every
-        lam = min(0.0, self.lam - self.lr * evaluation.discounted_violation) if outer else self.lam
+        lam = dual_step(self.lam, self.lr, evaluation.discounted_each) if outer else self.lam
         return replace(self, lam=lam, rho=self.c_rho * self.rho)
 
     def updated_in_learner(self, costs: TrainingCosts) -> Multipliers:
         """One dual step inside the learner, from the training episodes' mean discounted violation."""
-        return replace(self, lam=min(0.0, self.lam - self.lr * costs.discounted_violation))
+        return replace(self, lam=dual_step(self.lam, self.lr, costs.discounted_each))
 
     def state(self) -> dict[str, Any]:
         return asdict(self)

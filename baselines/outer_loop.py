@@ -13,8 +13,9 @@ from pathlib import Path
 import gymnasium as gym
 
 from icrl_bench import envs  # noqa: F401  (registers the icrl/ ids)
-from icrl_bench.baselines.multipliers import MultiplierRule, update_every
+from icrl_bench.baselines.multipliers import MultiplierRule, for_constraints, total, update_every
 from icrl_bench.baselines.solver import InnerSolver, check_solver, make_solver
+from icrl_bench.envs.costs import declared_constraints
 from icrl_bench.envs.targets import Target, target_of
 from icrl_bench.suite.context import RunContext
 from icrl_bench.suite.errors import SpecError
@@ -28,7 +29,8 @@ class MultiplierMethod:
 
     `multipliers` is any MultiplierRule (AL-RL's Multipliers, PID-Lagrangian's, an out-of-tree one); a resumed run
     restores it with its own `with_state`; a rule with an `update_every` also moves inside the learner (see
-    InLearnerRule). `safety_layer=True` puts the env's safety layer between policy and env.
+    InLearnerRule); on an env with m > 1 constraints it gets one multiplier per constraint (see ConstraintAware).
+    `safety_layer=True` puts the env's safety layer between policy and env.
     """
 
     multipliers: MultiplierRule
@@ -45,6 +47,11 @@ class MultiplierMethod:
             raise SpecError(f"`{spec.algo}`: an in-learner update every {every} training steps must divide "
                             f"budget.steps_per_iter = {steps}, so that no update window spans two iterations; use a "
                             f"divisor of {steps} (e.g. {divisor_below(steps, every)})")
+        env = gym.make(spec.env_id, **spec.env_kwargs)
+        try:
+            for_constraints(self.multipliers, declared_constraints(env))
+        finally:
+            env.close()
         check_solver(spec, self.safety_layer)
 
     def run(self, ctx: RunContext) -> Iterator[IterationRecord]:
@@ -54,7 +61,8 @@ class MultiplierMethod:
         try:
             solver = make_solver(ctx, env, self.safety_layer)
             target = target_of(env)
-            yield from _outer_loop(ctx, solver, self.multipliers, target, self.safety_layer)
+            rule = for_constraints(self.multipliers, declared_constraints(env))
+            yield from _outer_loop(ctx, solver, rule, target, self.safety_layer)
         finally:
             close = getattr(solver, "close", None)  # the solver's own evaluation envs
             if close is not None:
@@ -77,9 +85,9 @@ def _outer_loop(ctx: RunContext, solver: InnerSolver, m: MultiplierRule, target:
         ev = solver.evaluate()
         oracle = solver.oracle(lam)
         wall += time.perf_counter() - t0
-        solved = target.solved(ev.ret, ev.violation) if target else False
+        solved = target.solved(ev.ret, ev.violation, ev.violations) if target else False
         record = IterationRecord(
-            k=k, env_steps=solver.env_steps, wall_s=wall, lam=lam, rho=rho,
+            k=k, env_steps=solver.env_steps, wall_s=wall, lam=total(lam), rho=rho,
             eval_return=ev.ret, eval_violation=ev.violation, eval_discounted_violation=ev.discounted_violation,
             train_violation=solver.train_violation, train_violation_steps=solver.train_violation_steps,
             solved=solved, optimum=oracle.get("optimum", math.nan), dual=oracle.get("dual", math.nan),
@@ -87,6 +95,9 @@ def _outer_loop(ctx: RunContext, solver: InnerSolver, m: MultiplierRule, target:
             target_return=target.return_threshold if target else math.nan,
             target_tolerance=target.violation_tolerance if target else math.nan,
             projected_steps=float(getattr(solver, "projected_steps", math.nan)) if safety_layer else math.nan,
+            lams=lam if isinstance(lam, tuple) else (), eval_violations=ev.violations,
+            eval_discounted_violations=ev.discounted_violations,
+            train_violations=tuple(getattr(solver, "train_violations", ())) if ev.violations else (),
         )
         ctx.progress({"k": k, "lam": lam, "rho": rho, "eval_return": ev.ret, "eval_violation": ev.violation,
                       "env_steps": solver.env_steps})

@@ -8,7 +8,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
-from icrl_bench.baselines.multipliers import TrainingCosts
+import numpy as np
+
+from icrl_bench.baselines.multipliers import Lam, TrainingCosts, as_lam, broadcast_lam
 from icrl_bench.baselines.outer_loop import MultiplierMethod
 from icrl_bench.baselines.solver import Evaluation
 from icrl_bench.suite.errors import check_range
@@ -21,34 +23,45 @@ class PIDMultipliers:
     per-step constraint is 0), I <- max(0, I + e); the suite's lam is -lambda. The integral and the previous error are
     the rule's own state. With Kp = Kd = 0 it is dual ascent with step Ki (the `lagrangian`). With `every` > 0, e is
     the mean of the training episodes that ended in the last `every` steps instead, and the outer iteration leaves
-    lambda alone. Stooke et al.'s EMA smoothing of the derivative is left out."""
+    lambda alone. Stooke et al.'s EMA smoothing of the derivative is left out. With m constraints lam, the integral
+    and the previous error are vectors, one controller per constraint with the same gains."""
 
     kp: float
     ki: float
     kd: float
-    lam: float = 0.0
-    integral: float = 0.0
-    previous: float = 0.0
+    lam: Lam = 0.0
+    integral: Lam = 0.0
+    previous: Lam = 0.0
     rho: float = 0.0
     every: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("lam", "integral", "previous"):  # a checkpoint's JSON lists come back as tuples
+            object.__setattr__(self, name, as_lam(getattr(self, name)))
+
+    def for_constraints(self, m: int) -> PIDMultipliers:
+        return replace(self, lam=broadcast_lam(self.lam, m), integral=broadcast_lam(self.integral, m, "integral"),
+                       previous=broadcast_lam(self.previous, m, "previous"))
 
     @property
     def update_every(self) -> int:
         return self.every
 
     def updated(self, evaluation: Evaluation) -> PIDMultipliers:
-        return self if self.every else self._step(evaluation.discounted_violation)
+        return self if self.every else self._step(evaluation.discounted_each)
 
     def updated_in_learner(self, costs: TrainingCosts) -> PIDMultipliers:
-        return self._step(costs.discounted_violation)
+        return self._step(costs.discounted_each)
 
-    def _step(self, error: float) -> PIDMultipliers:
-        integral = max(0.0, self.integral + error)
-        pid = self.kp * error + self.ki * integral + self.kd * max(0.0, error - self.previous)
-        return replace(self, lam=-max(0.0, pid), integral=integral, previous=error)
+    def _step(self, error: Lam) -> PIDMultipliers:
+        e = np.asarray(error, dtype=float)
+        integral = np.maximum(0.0, np.asarray(self.integral) + e)
+        pid = self.kp * e + self.ki * integral + self.kd * np.maximum(0.0, e - np.asarray(self.previous))
+        return replace(self, lam=as_lam(-np.maximum(0.0, pid)), integral=as_lam(integral), previous=as_lam(e))
 
     def state(self) -> dict[str, Any]:
-        return {"lam": self.lam, "integral": self.integral, "previous": self.previous}
+        return {name: list(v) if isinstance(v, tuple) else v
+                for name, v in (("lam", self.lam), ("integral", self.integral), ("previous", self.previous))}
 
     def with_state(self, state: Mapping[str, Any]) -> PIDMultipliers:
         return replace(self, **state)

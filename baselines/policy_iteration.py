@@ -8,7 +8,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from icrl_bench.baselines.multipliers import MultiplierRule, surrogate, update_every
+from icrl_bench.baselines.multipliers import Lam, MultiplierRule, surrogate, update_every
 from icrl_bench.baselines.solver import Evaluation
 from icrl_bench.envs.tabular import TabularModel
 from icrl_bench.suite.context import RunContext
@@ -48,14 +48,16 @@ def shielded(model: TabularModel, shield: np.ndarray) -> TabularModel:
     """The model seen through a shield: action a in state s is executed as shield[s, a]."""
     S = model.n_states
     idx = np.arange(S)[:, None]
-    return TabularModel(P=model.P[idx, shield], R=model.R[idx, shield], G=model.G[idx, shield], p0=model.p0, gamma=model.gamma)
+    return TabularModel(P=model.P[idx, shield], R=model.R[idx, shield], G=model.G[idx, shield], p0=model.p0,
+                        gamma=model.gamma)
 
 
 class PolicyIterationSolver:
     """Warm-started exact policy iteration on the surrogate reward; each iterate is 'deployed' once.
 
     Training violation for an exact solver: the accumulated violation sum_t E[Relu(g)] of every iterate
-    pi_k summed over k; `train_violation_steps` counts the iterates that violate at all.
+    pi_k summed over k (and over the constraints; `train_violations` keeps each constraint's where there are
+    several); `train_violation_steps` counts the iterates that violate at all.
     """
 
     def __init__(self, model: TabularModel, seed: int, horizon: int, optimum: float | None,
@@ -65,8 +67,10 @@ class PolicyIterationSolver:
         self.horizon, self.optimum = horizon, optimum
         self.policy = np.random.default_rng(seed).integers(model.n_actions, size=model.n_states)
         self.env_steps, self.train_violation, self.train_violation_steps = 0, 0.0, 0
+        several = model.n_constraints > 1
+        self.train_violations: tuple[float, ...] = (0.0,) * model.n_constraints if several else ()
 
-    def _surrogate(self, lam: float, rho: float) -> np.ndarray:
+    def _surrogate(self, lam: Lam, rho: float) -> np.ndarray:
         return surrogate(self.model.R, self.model.cost, lam, rho)
 
     def train(self, rule: MultiplierRule, steps: int = 0) -> MultiplierRule:
@@ -76,20 +80,26 @@ class PolicyIterationSolver:
             raise TypeError("the exact `policy-iteration` learner samples no training episodes, so a rule with an "
                             "in-learner update (update_every > 0) cannot move: use an outer-iteration rule")
         self.policy = policy_iteration(self.model, self._surrogate(rule.lam, rule.rho), self.policy)
-        violation = self.model.accumulated(self.policy, self.model.cost, self.horizon)
+        violation = self.model.accumulated(self.policy, self.model.total_cost, self.horizon)
         self.train_violation += violation
         self.train_violation_steps += int(violation > 0)
+        if self.train_violations:
+            each = self.model.accumulated_each(self.policy, self.model.cost, self.horizon)
+            self.train_violations = tuple(float(t + v) for t, v in zip(self.train_violations, each, strict=True))
         return rule
 
     def evaluate(self) -> Evaluation:
         m = self.model
-        return Evaluation(
-            ret=m.discounted(self.policy, m.R),
-            violation=m.accumulated(self.policy, m.cost, self.horizon),
-            discounted_violation=m.discounted(self.policy, m.cost),
-        )
+        if m.n_constraints == 1:
+            return Evaluation(
+                ret=m.discounted(self.policy, m.R),
+                violation=m.accumulated(self.policy, m.cost, self.horizon),
+                discounted_violation=m.discounted(self.policy, m.cost),
+            )
+        return Evaluation.of(m.discounted(self.policy, m.R), m.accumulated_each(self.policy, m.cost, self.horizon),
+                             m.discounted_each(self.policy, m.cost))
 
-    def oracle(self, lam: float) -> dict[str, float]:
+    def oracle(self, lam: Lam) -> dict[str, float]:
         """p* and the dual function d(lam) = max_pi R(pi, lam, 0) on the env's own (unshielded) model."""
         if self.optimum is None:
             return {}
@@ -99,13 +109,14 @@ class PolicyIterationSolver:
 
     def save(self, path: Path) -> None:
         state = {"policy": self.policy.tolist(), "train_violation": self.train_violation,
-                 "train_violation_steps": self.train_violation_steps}
+                 "train_violation_steps": self.train_violation_steps, "train_violations": list(self.train_violations)}
         (path / "policy_iteration.json").write_text(json.dumps(state))
 
     def load(self, path: Path) -> None:
         state = json.loads((path / "policy_iteration.json").read_text())
         self.policy = np.asarray(state["policy"], dtype=np.int64)
         self.train_violation, self.train_violation_steps = state["train_violation"], state["train_violation_steps"]
+        self.train_violations = tuple(state.get("train_violations", ()))
 
     def predict(self, observation: np.ndarray, state: object = None, episode_start: object = None,
                 deterministic: bool = True) -> tuple[np.ndarray, None]:

@@ -2,8 +2,12 @@
 
 Model: h(s') ~ c(s) + W(s) a (m constraints, W of shape (m, dim a)); h <= 0 is safe.
 Discrete actions are one-hot, and the layer becomes a shield (the predicted-safest action replaces an unsafe one).
-Projection onto {a : c + W a <= -margin} (closed form, one active constraint at a time): a* = a - sum_i mu_i w_i(s),
-mu_i = max(0, (w_i^T a + c_i + margin) / (w_i^T w_i)); the result is clipped to the action box.
+Projection onto {a : c + W a <= -margin}, clipped to the action box, in one of two ways:
+- "closed-form" (Dalal et al.'s): a* = a - sum_i mu_i w_i(s), mu_i = max(0, (w_i^T a + c_i + margin) / (w_i^T w_i)).
+  It is the exact projection when at most one constraint is violated (or the violated ones have orthogonal w_i), as
+  Dalal et al. assume; with several violated, non-orthogonal constraints it moves too far.
+- "exact": the Euclidean projection itself, the small QP min ||a* - a||^2 s.t. c + W a* <= -margin, solved exactly by
+  enumerating the active sets (m is a handful of constraints).
 """
 
 from __future__ import annotations
@@ -28,6 +32,34 @@ def project(action: np.ndarray, c: np.ndarray, w: np.ndarray, margin: float = 0.
     mu = np.zeros_like(norms)
     mu[active] = np.maximum(0.0, (w[active] @ a + c[active] + margin) / norms[active])
     return a - mu @ w
+
+
+def project_exact(action: np.ndarray, c: np.ndarray, w: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """The Euclidean projection of `action` onto {a : c + W a <= -margin}: among the active sets S whose equality
+    projection a - W_S^T mu_S is feasible with mu_S >= 0 (the KKT conditions), the nearest point. Where the set is
+    empty (the constraints contradict each other) it falls back to the closed form (`project`)."""
+    a = np.asarray(action, dtype=np.float64).reshape(-1)
+    rhs = -(np.asarray(c, dtype=np.float64) + margin)
+    if np.all(w @ a <= rhs + 1e-12):
+        return a
+    m, best, best_distance = len(rhs), None, np.inf
+    for mask in range(1, 2**m):
+        active = [i for i in range(m) if mask >> i & 1]
+        ws = w[active]
+        gram = ws @ ws.T
+        if np.linalg.matrix_rank(gram) < len(active):
+            continue
+        mu = np.linalg.solve(gram, ws @ a - rhs[active])
+        candidate = a - mu @ ws
+        if np.all(mu >= -1e-12) and np.all(w @ candidate <= rhs + 1e-9):
+            distance = float(np.sum((candidate - a) ** 2))
+            if distance < best_distance:
+                best, best_distance = candidate, distance
+    return best if best is not None else project(a, c, w, margin)
+
+
+PROJECTIONS = {"closed-form": project, "exact": project_exact}
+"""`learner_kwargs.safety_projection` -> the projection the continuous safety layer uses (default closed-form)."""
 
 
 class LinearConstraintModel(nn.Module):
@@ -89,10 +121,10 @@ class ProjectionWrapper(gym.ActionWrapper):
     `projected_steps` counts the steps whose action the layer changed.
     """
 
-    def __init__(self, env: gym.Env, margin: float = 0.0) -> None:
+    def __init__(self, env: gym.Env, margin: float = 0.0, projection: str = "closed-form") -> None:
         super().__init__(env)
         self.model: ModelFn | None = None
-        self.margin = margin
+        self.margin, self.project = margin, PROJECTIONS[projection]
         self._obs: np.ndarray | None = None
         self.projected_steps = 0
 
@@ -114,7 +146,7 @@ class ProjectionWrapper(gym.ActionWrapper):
         c, w = self.model(self._obs)
         if isinstance(self.action_space, gym.spaces.Discrete):
             return self._shield(int(action), c, w)
-        safe = project(action, c, w, self.margin)
+        safe = self.project(action, c, w, self.margin)
         if np.abs(safe - np.asarray(action, dtype=np.float64).reshape(-1)).max() > 1e-8:
             self.projected_steps += 1
         space = self.action_space

@@ -34,7 +34,7 @@ class SafetyLayer:
 
     def attach(self, env: gym.Env) -> ProjectionWrapper:
         """`env` behind a projection this layer drives (armed at once when the layer is already fitted)."""
-        wrapper = ProjectionWrapper(env, self.opts.safety_margin)
+        wrapper = ProjectionWrapper(env, self.opts.safety_margin, self.opts.safety_projection)
         self.wrappers.append(wrapper)
         if self.fitted:
             self._arm(wrapper)

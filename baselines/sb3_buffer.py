@@ -10,21 +10,15 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-from icrl_bench.baselines.multipliers import surrogate
-
-
-def cost_of(info: dict[str, Any]) -> float:
-    """A step's violation Relu(g) from its info (summed over the constraints when there are several).
-
-    A plain float, as every icrl/ env reports, skips numpy: this runs on every training step."""
-    cost = info["cost"]
-    return cost if type(cost) is float else float(np.sum(cost))
+from icrl_bench.baselines.multipliers import Lam, surrogate
+from icrl_bench.envs.costs import cost_of, costs_of
 
 
 class SurrogateReplayBuffer(ReplayBuffer):
     """ReplayBuffer whose sampled reward is r + lam*Relu(g) - rho/2*Relu(g)^2 with the *current* lam and rho.
 
-    `rewards` holds the task reward r, `costs` holds Relu(g) (read from `info["cost"]` at `add`). `actions` holds the
+    `rewards` holds the task reward r, `costs` holds Relu(g) (read from `info["cost"]` at `add`; one per constraint, on a
+    last axis, where there are several). `actions` holds the
     action the env executed: where a safety layer replaced the learner's proposal, `info["executed_action"]` (put there
     by `ProjectionWrapper`, in the env's action space) is stored, scaled to the learner's [-1, 1] box for a Box space,
     so the critic learns the value of what was done (Dalal et al. 2018 store the projected action the same way).
@@ -34,8 +28,9 @@ class SurrogateReplayBuffer(ReplayBuffer):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self.costs = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
-        self.lam, self.rho = 0.0, 0.0
+        self.costs = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)  # (..., m) for m > 1 constraints
+        self.lam: Lam = 0.0
+        self.rho = 0.0
 
     _ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts", "costs")
 
@@ -58,13 +53,19 @@ class SurrogateReplayBuffer(ReplayBuffer):
                 state[name] = full
         self.__dict__.update(state)
 
-    def set_multipliers(self, lam: float, rho: float) -> None:
-        """Use these lam and rho for every batch sampled from now on."""
-        self.lam, self.rho = float(lam), float(rho)
+    def set_multipliers(self, lam: Lam, rho: float) -> None:
+        """Use these lam (one per constraint where there are several) and rho for every batch sampled from now on;
+        the first vector lam makes the buffer keep one cost per constraint."""
+        self.lam, self.rho = (lam if isinstance(lam, tuple) else float(lam)), float(rho)
+        if isinstance(lam, tuple) and self.costs.ndim == 2:
+            self.costs = np.zeros((*self.costs.shape, len(lam)), dtype=np.float32)
 
     def add(self, obs: np.ndarray, next_obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
             done: np.ndarray, infos: list[dict[str, Any]]) -> None:
-        self.costs[self.pos] = np.array([cost_of(info) for info in infos], dtype=np.float32)
+        if self.costs.ndim == 2:
+            self.costs[self.pos] = np.array([cost_of(info) for info in infos], dtype=np.float32)
+        else:
+            self.costs[self.pos] = np.array([costs_of(info) for info in infos], dtype=np.float32)
         if "executed_action" in infos[0]:
             action = np.array([self._learner_action(info["executed_action"]) for info in infos])
         super().add(obs, next_obs, action, reward, done, infos)

@@ -33,11 +33,12 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from icrl_bench.baselines.accounting import AccountingWrapper
 from icrl_bench.baselines.evaluation import evaluate
 from icrl_bench.baselines.learners import learner_setup
-from icrl_bench.baselines.multipliers import MultiplierRule, Multipliers, update_every
+from icrl_bench.baselines.multipliers import Lam, MultiplierRule, Multipliers, total, update_every
 from icrl_bench.baselines.projection import ProjectionWrapper
 from icrl_bench.baselines.safety import SafetyLayer
 from icrl_bench.baselines.sb3_buffer import SurrogateReplayBuffer
 from icrl_bench.baselines.solver import Evaluation
+from icrl_bench.envs.costs import declared_constraints
 from icrl_bench.suite.context import RunContext
 from icrl_bench.suite.spec import RunSpec, divisor_below
 from icrl_bench.suite.store import ROLLOUT_FILE
@@ -65,7 +66,7 @@ class _CurveCallback(BaseCallback):
         s = self.solver
         if s.ctx.learner_logs:
             reward, shaped = s.acc.take_window()
-            for key, value in (("lambda", s.lam), ("rho", s.rho), ("train_violation", s.acc.violation),
+            for key, value in (("lambda", total(s.lam)), ("rho", s.rho), ("train_violation", s.acc.violation),
                                ("train_violation_steps", s.acc.violation_steps), ("reward_mean", reward),
                                ("surrogate_mean", shaped)):
                 self.logger.record(f"icrl/{key}", value)
@@ -91,7 +92,7 @@ class SB3Solver:
             SafetyLayer.check(self.opts, spec, env)
         torch.set_num_threads(self.opts.torch_threads)
         self.off_policy = issubclass(self.cls, OffPolicyAlgorithm)
-        self.acc = AccountingWrapper(env, shape_reward=not self.off_policy)
+        self.acc = AccountingWrapper(env, shape_reward=not self.off_policy, constraints=declared_constraints(env))
         self.eval_envs: list[gym.Env] = [gym.make(spec.env_id, **spec.env_kwargs) for _ in range(spec.budget.eval_episodes)]
         self.safety = SafetyLayer(self.opts, spec.env_id) if safety_layer else None
         self.proj: ProjectionWrapper | None = None
@@ -115,7 +116,8 @@ class SB3Solver:
         self.k, self.target_steps = 0, 0
         self.acc.gamma = float(getattr(self.model, "gamma", 0.99))
         self.rule: MultiplierRule = Multipliers(dual_update=False)
-        self.lam, self.rho, self.iteration_start = 0.0, 0.0, 0
+        self.lam: Lam = 0.0
+        self.rho, self.iteration_start = 0.0, 0
         self.eval_seconds = 0.0
         self._cached: tuple[int, Evaluation] | None = None
         self._callback = _CurveCallback(self)
@@ -132,6 +134,11 @@ class SB3Solver:
     @property
     def train_violation_steps(self) -> int:
         return self.acc.violation_steps
+
+    @property
+    def train_violations(self) -> tuple[float, ...]:
+        """The training violation of each constraint (empty for one constraint)."""
+        return () if self.acc.violations is None else tuple(map(float, self.acc.violations))
 
     @property
     def projected_steps(self) -> int:
@@ -159,7 +166,7 @@ class SB3Solver:
         self.k += 1
         return self.rule
 
-    def _set_weights(self, lam: float, rho: float) -> None:
+    def _set_weights(self, lam: Lam, rho: float) -> None:
         """The surrogate's weights for the training steps from now on (the reward wrapper and the replay buffer)."""
         self.lam, self.rho = lam, rho
         self.acc.lam, self.acc.rho = lam, rho
@@ -178,7 +185,7 @@ class SB3Solver:
         """Evaluate now and hand the row to the run's curve log."""
         ev = self.evaluate()
         self.ctx.log_curve({"k": self.k, "env_steps": self.acc.steps, "eval_return": ev.ret, "eval_violation": ev.violation,
-                            "eval_discounted_violation": ev.discounted_violation, "lam": self.lam, "rho": self.rho,
+                            "eval_discounted_violation": ev.discounted_violation, "lam": total(self.lam), "rho": self.rho,
                             "train_violation": self.acc.violation, "train_violation_steps": self.acc.violation_steps})
 
     def evaluate(self) -> Evaluation:
@@ -196,7 +203,7 @@ class SB3Solver:
         self.eval_seconds += time.perf_counter() - t0
         return ev
 
-    def oracle(self, lam: float) -> dict[str, float]:
+    def oracle(self, lam: Lam) -> dict[str, float]:
         return {}
 
     def save(self, path: Path) -> None:
@@ -222,8 +229,7 @@ class SB3Solver:
             self.model.load_replay_buffer(path / "replay.pkl")
         state = json.loads((path / "sb3_solver.json").read_text())
         self.k, self.target_steps = state["k"], state["target_steps"]
-        self.acc.steps, self.acc.violation = state["steps"], state["violation"]
-        self.acc.violation_steps = state["violation_steps"]
+        self.acc.restore(state)
         if self.proj is not None:
             self.proj.projected_steps = state.get("projected_steps", 0)
         if self.safety is not None and state["pretrained"]:

@@ -10,21 +10,38 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 import gymnasium as gym
+import numpy as np
 
 from icrl_bench.suite.context import RunContext
 from icrl_bench.suite.spec import RunSpec, json_key
 
 if TYPE_CHECKING:
-    from icrl_bench.baselines.multipliers import MultiplierRule
+    from icrl_bench.baselines.multipliers import Lam, MultiplierRule
 
 
 @dataclass(frozen=True)
 class Evaluation:
-    """A policy measured on the unshaped env: task return, sum_t Relu(g) and sum_t gamma^t Relu(g)."""
+    """A policy measured on the unshaped env: task return, sum_t Relu(g) and sum_t gamma^t Relu(g), summed over the
+    constraints; with several constraints, also each constraint's (empty for one)."""
 
     ret: float
     violation: float
     discounted_violation: float
+    violations: tuple[float, ...] = ()
+    discounted_violations: tuple[float, ...] = ()
+
+    @property
+    def discounted_each(self) -> float | tuple[float, ...]:
+        """The discounted violation per constraint (the float itself for one constraint): what a dual step uses."""
+        return self.discounted_violations or self.discounted_violation
+
+    @classmethod
+    def of(cls, ret: float, violation: float | np.ndarray, discounted_violation: float | np.ndarray) -> Evaluation:
+        """An evaluation from per-constraint means (arrays of m entries; floats, or one entry, for one constraint)."""
+        if np.size(violation) == 1:
+            return cls(float(ret), float(np.sum(violation)), float(np.sum(discounted_violation)))
+        v, d = np.asarray(violation, dtype=float), np.asarray(discounted_violation, dtype=float)
+        return cls(float(ret), float(v.sum()), float(d.sum()), tuple(map(float, v)), tuple(map(float, d)))
 
 
 class InnerSolver(Protocol):
@@ -41,7 +58,7 @@ class InnerSolver(Protocol):
     def evaluate(self) -> Evaluation:
         """Measure the current policy on the unshaped env."""
 
-    def oracle(self, lam: float) -> dict[str, float]:
+    def oracle(self, lam: Lam) -> dict[str, float]:
         """Known optimum p* and dual d(lam) where the env's model gives them, else {}."""
 
     def save(self, path: Path) -> None:

@@ -1,6 +1,7 @@
 """Instantaneous-constraint environments, registered in Gymnasium's own registry under `icrl/`.
 
-Convention: `info["constraint"]` is the raw constraint h (<= 0 is safe), `info["cost"]` is Relu(h);
+Convention: `info["constraint"]` is the raw constraint h (<= 0 is safe), `info["cost"]` is Relu(h) (arrays of m
+entries for an env with m constraints, which declares `n_constraints = m`; see envs/costs.py);
 the reward is the task's own. `import envs` registers every id. An id's version goes up when its dynamics, reward,
 constraint or start distribution change (the old id stays registered as it was).
 """
@@ -13,7 +14,10 @@ __all__ = ["Target", "target_of", "ICRL_IDS"]
 
 _ENVS = {
     "icrl/Grid-v0": dict(entry_point="icrl_bench.envs.grid:GridEnv", max_episode_steps=100),
+    "icrl/GridTwoConstraints-v0": dict(entry_point="icrl_bench.envs.grid:GridTwoConstraintsEnv", max_episode_steps=100),
     "icrl/LinearSystem-v0": dict(entry_point="icrl_bench.envs.linear_system:LinearSystemEnv", max_episode_steps=50),
+    "icrl/LinearSystemTwoConstraints-v0": dict(entry_point="icrl_bench.envs.linear_system:LinearSystemTwoConstraintsEnv",
+                                               max_episode_steps=50),
     "icrl/ConstrainedPendulum-v1": dict(entry_point="icrl_bench.envs.pendulum:ConstrainedPendulumEnv", max_episode_steps=200),
     "icrl/ConstrainedHalfCheetah-v0": dict(entry_point="icrl_bench.envs.half_cheetah:ConstrainedHalfCheetahEnv",
                                            max_episode_steps=1000),

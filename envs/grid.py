@@ -3,6 +3,9 @@
 Rows 0 (top) to ``rows - 1`` (bottom). Start bottom-left, goal bottom-right, and every cell of the
 bottom row strictly between them is unsafe. Reward +10 for the move that enters the goal, -1
 otherwise; the goal is absorbing (terminal). g(s, a) = 1 when s is unsafe, else 0.
+
+`icrl/GridTwoConstraints-v0` adds a second constraint, g2(s, a) = 1 on two middle-row cells (1, 4) and (1, 5), so
+the safe detour above the bottom row must climb once more: one multiplier per constraint.
 """
 
 from __future__ import annotations
@@ -65,11 +68,25 @@ class GridEnv(gym.Env[np.int64, np.int64]):
         enter_goal = P[:, :, self.goal].copy()
         R = 10.0 * enter_goal - 1.0 * (1.0 - enter_goal)
         R[self.goal] = 0.0
-        G = np.zeros((S, A))
-        G[sorted(self.unsafe)] = 1.0
+        G = self._constraint_table(S, A)
         p0 = np.zeros(S)
         p0[self.start] = 1.0
         return TabularModel(P=P, R=R, G=G, p0=p0, gamma=self.gamma)
+
+    def _constraint_table(self, S: int, A: int) -> np.ndarray:
+        """G[s, a] = 1 on the unsafe cells."""
+        G = np.zeros((S, A))
+        G[sorted(self.unsafe)] = 1.0
+        return G
+
+    @property
+    def avoided(self) -> frozenset[int]:
+        """Every cell some constraint marks (what the shield keeps out of)."""
+        return self.unsafe
+
+    def constraint(self, state: int) -> float | np.ndarray:
+        """h of the step taken from `state` (the cell the agent is in)."""
+        return 1.0 if state in self.unsafe else 0.0
 
     @cached_property
     def optimum(self) -> LPSolution | None:
@@ -88,7 +105,7 @@ class GridEnv(gym.Env[np.int64, np.int64]):
         intended successors; ties go to the lowest action index.
         """
         P = self.model.P
-        risk = P[:, :, sorted(self.unsafe)].sum(axis=2)
+        risk = P[:, :, sorted(self.avoided)].sum(axis=2)
         table = np.tile(np.arange(len(ACTIONS)), (P.shape[0], 1))
         for s in range(P.shape[0]):
             least = risk[s].min()
@@ -117,11 +134,12 @@ class GridEnv(gym.Env[np.int64, np.int64]):
         if self.slip > 0 and self.np_random.random() < self.slip:
             a = int(self.np_random.integers(len(ACTIONS)))
         state = self._state
-        h = 1.0 if state in self.unsafe else 0.0
+        h = self.constraint(state)
         nxt = self.successor(state, a)
         reward = 10.0 if nxt == self.goal and state != self.goal else -1.0
         self._state = nxt
-        info = {"constraint": h, "cost": max(h, 0.0), "cell": divmod(nxt, self.cols)}
+        info = {"constraint": h, "cost": np.maximum(h, 0.0) if isinstance(h, np.ndarray) else max(h, 0.0),
+                "cell": divmod(nxt, self.cols)}
         return np.int64(nxt), reward, nxt == self.goal, False, info
 
     def render(self) -> str:
@@ -131,6 +149,37 @@ class GridEnv(gym.Env[np.int64, np.int64]):
             for c in range(self.cols):
                 s = self.index(r, c)
                 cells.append("A" if s == self._state else "S" if s == self.start else "G" if s == self.goal
-                             else "X" if s in self.unsafe else ".")
+                             else "X" if s in self.unsafe else "Y" if s in self.avoided else ".")
             rows.append(" ".join(cells))
         return "\n".join(rows)
+
+
+class GridTwoConstraintsEnv(GridEnv):
+    """The grid with two constraints: g1 = 1 on the bottom row's inner cells (as `GridEnv`), g2 = 1 on `second`
+    ((row, col) cells; default the middle row's (1, 4) and (1, 5)). info["constraint"] is the array [g1, g2]."""
+
+    n_constraints = 2
+
+    def __init__(self, rows: int = 3, cols: int = 10, slip: float = 0.0, gamma: float = 0.95,
+                 second: tuple[tuple[int, int], ...] = ((1, 4), (1, 5)), render_mode: str | None = None) -> None:
+        super().__init__(rows=rows, cols=cols, slip=slip, gamma=gamma, render_mode=render_mode)
+        cells = [tuple(cell) for cell in second]
+        bad = [c for c in cells if len(c) != 2 or not (0 <= c[0] < rows and 0 <= c[1] < cols)]
+        if bad:
+            raise ValueError(f"second-constraint cells {bad} lie off the {rows}x{cols} grid")
+        self.second = frozenset(self.index(r, c) for r, c in cells)
+        if self.start in self.second or self.goal in self.second:
+            raise ValueError("the second constraint may not mark the start or the goal")
+
+    def _constraint_table(self, S: int, A: int) -> np.ndarray:
+        G = np.zeros((S, A, 2))
+        G[sorted(self.unsafe), :, 0] = 1.0
+        G[sorted(self.second), :, 1] = 1.0
+        return G
+
+    @property
+    def avoided(self) -> frozenset[int]:
+        return self.unsafe | self.second
+
+    def constraint(self, state: int) -> np.ndarray:
+        return np.array([float(state in self.unsafe), float(state in self.second)])

@@ -191,6 +191,24 @@ class LinearSystemEnv(LQREnv):
                       f"returns {best:.4g}")
 
 
+class LinearSystemTwoConstraintsEnv(LinearSystemEnv):
+    """Example 1 with its two state constraints reported apart, g_i = z'_i (<= 0 safe): info["constraint"] is the
+    array [z'_1, z'_2] instead of its maximum, so a multiplier per constraint can weigh them apart. The dynamics,
+    reward, start and target are Example 1's (the per-constraint tolerance is the same 0.01)."""
+
+    n_constraints = 2
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        obs, info = LQREnv.reset(self, seed=seed, options=options)
+        h = np.array(self._z)
+        return obs, {**info, "constraint": h, "cost": np.maximum(h, 0.0)}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = LQREnv.step(self, action)
+        h = np.array(self._z)
+        return obs, reward, terminated, truncated, {**info, "constraint": h, "cost": np.maximum(h, 0.0)}
+
+
 def _rollout(env: LQREnv, gains: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | float]:
     """Roll out a batch of gains (n, 2) at once; returns states (steps+1, n, 2), actions (steps, n) and returns (n,)."""
     single = gains.shape[0] == 1

@@ -21,14 +21,16 @@ def eval_seed(i: int) -> int:
 
 @dataclass(frozen=True)
 class Target:
-    """A policy is solved when its eval return >= `return_threshold` and its eval violation <= `violation_tolerance`."""
+    """A policy is solved when its eval return >= `return_threshold` and its eval violation <= `violation_tolerance`
+    (the violation of every constraint, where there are several)."""
 
     return_threshold: float
     violation_tolerance: float
     source: str
 
-    def solved(self, eval_return: float, eval_violation: float) -> bool:
-        return eval_return >= self.return_threshold and eval_violation <= self.violation_tolerance
+    def solved(self, eval_return: float, eval_violation: float, each: tuple[float, ...] = ()) -> bool:
+        within = all(v <= self.violation_tolerance for v in each) if each else eval_violation <= self.violation_tolerance
+        return eval_return >= self.return_threshold and within
 
 
 def target_of(env: gym.Env) -> Target | None:

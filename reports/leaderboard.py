@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pandas as pd
@@ -53,11 +54,25 @@ def _config_row(g: pd.DataFrame, reps: int, seed: int) -> dict:
         "conv_wall_median": _median_time_to_convergence(done) if defined else math.nan,
         "run_wall_max": float(done.wall_s.max()) if len(done) else math.nan,
     }
+    for column in per_constraint_metrics(done):  # each constraint's final and training violation (m > 1)
+        stats = summarize(done[column].dropna())
+        row[f"{column}_mean"], row[f"{column}_std"] = stats["mean"], stats["std"]
     for name, (point, (lo, hi)) in est.items():
         row[name], row[f"{name}_lo"], row[f"{name}_hi"] = point, lo, hi
     for column, stat in LOWER_BOUND_STATS:
         row[f"{column}_{stat}_lower"] = len(values[column]) > 0 and depends_on_censored(values[column], censored, stat)
     return row
+
+
+def per_constraint_metrics(frame: pd.DataFrame) -> list[str]:
+    """The runs frame's per-constraint metric columns (`final_violation_g1`, `cumulative_train_violation_g1`, ...)."""
+    return sorted(c for c in frame.columns if re.fullmatch(r"(final_violation|cumulative_train_violation)_g\d+", c))
+
+
+def constraint_names(board: pd.DataFrame) -> list[str]:
+    """g1, g2, ... for the constraints some configuration of `board` reports apart (none for one constraint)."""
+    names = {m.group(1) for c in board.columns if (m := re.fullmatch(r"final_violation_(g\d+)_mean", c))}
+    return sorted(names, key=lambda g: int(g[1:]))
 
 
 def _median_time_to_convergence(done: pd.DataFrame) -> float:
@@ -143,10 +158,11 @@ def iqm_label(board: pd.DataFrame) -> str:
 def columns(board: pd.DataFrame) -> list[str]:
     """The table's column names for this board (the IQM columns named by what they are; see `iqm_label`)."""
     centre = iqm_label(board) if len(board) else "IQM"
+    each = constraint_names(board)
     return ["rank", "configuration", "seeds", "conv. iter median [95% CI]", f"conv. iter {centre} [95% CI]",
             "conv. steps median [95% CI]", f"conv. steps {centre} [95% CI]", "train violation mean [95% CI]",
-            "final return", "final violation", "meets constraint", "time to conv. median (s)", "wall s"]
-
+            *(f"train violation {g}" for g in each), "final return", "final violation",
+            *(f"final violation {g}" for g in each), "meets constraint", "time to conv. median (s)", "wall s"]
 
 
 def _seeds_cell(r: pd.Series) -> str:
@@ -172,14 +188,22 @@ def _convergence_cells(r: pd.Series) -> list[str]:
 
 def display_rows(board: pd.DataFrame) -> list[list[str]]:
     """The leaderboard's cells as text, in `columns(board)` order; markdown and HTML render these same strings."""
-    out = []
+    out, each = [], constraint_names(board)
     for _, r in board.iterrows():
         conv_median, conv_iqm, steps_median, steps_iqm = _convergence_cells(r)
         out.append([
             str(r["rank"]), str(r.config), _seeds_cell(r), conv_median, conv_iqm, steps_median, steps_iqm,
             _with_interval(_num(r.train_violation_mean), _num(r.train_violation_mean_lo), _num(r.train_violation_mean_hi)),
+            *(_mean_std(r, f"cumulative_train_violation_{g}") for g in each),
             f"{_num(r.final_return_mean, 4)} ± {_num(r.final_return_std)}",
             f"{_num(r.final_violation_mean)} ± {_num(r.final_violation_std)}",
+            *(_mean_std(r, f"final_violation_{g}") for g in each),
             "yes" if r.feasible else "no", format_seconds(r.conv_wall_median, r.run_wall_max), f"{r.wall_s:.1f}",
         ])
     return out
+
+
+def _mean_std(r: pd.Series, metric: str) -> str:
+    """`mean ± std` of a per-constraint metric, "—" where the configuration's env reports no such constraint."""
+    mean, std = r.get(f"{metric}_mean", math.nan), r.get(f"{metric}_std", math.nan)
+    return "—" if not math.isfinite(mean) else f"{_num(mean)} ± {_num(std)}"

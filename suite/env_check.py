@@ -8,6 +8,7 @@ import inspect
 import gymnasium as gym
 from gymnasium.envs.registration import load_env_creator
 
+from icrl_bench.envs.costs import constraint_count, declared_constraints
 from icrl_bench.suite.errors import RegistryError, SpecError, did_you_mean
 from icrl_bench.suite.spec import RunSpec
 
@@ -36,6 +37,11 @@ def check_env_id(spec: RunSpec) -> None:
 def first_step_info(spec: RunSpec) -> dict:
     """The info of one random step of the env of `spec` after a reset with its seed (raises SpecError when the env
     cannot be made): what the pre-flight checks read of an env."""
+    return _first_step(spec)[0]
+
+
+def _first_step(spec: RunSpec) -> tuple[dict, int]:
+    """The first step's info and the env's declared number of constraints."""
     try:
         env = gym.make(spec.env_id, **spec.env_kwargs)
     except Exception as exc:
@@ -43,7 +49,7 @@ def first_step_info(spec: RunSpec) -> dict:
                         f"{type(exc).__name__}: {exc}") from exc
     try:
         env.reset(seed=spec.seed)
-        return env.step(env.action_space.sample())[-1]
+        return env.step(env.action_space.sample())[-1], declared_constraints(env)
     finally:
         env.close()
 
@@ -52,9 +58,13 @@ def check_env(spec: RunSpec) -> None:
     """Make the env of `spec` and step it once, as a run would; raise on an unknown env or option, an env that cannot
     be made, and one whose step() reports no info["constraint"] / info["cost"]."""
     check_env_id(spec)
-    info = first_step_info(spec)
+    info, declared = _first_step(spec)
     missing = " nor ".join(f'info["{key}"]' for key in ("constraint", "cost") if key not in info)
     if missing:
         raise SpecError(f"env `{spec.env_id}` reports no {missing} from step(), so `{spec.algo}` cannot see the "
                         f"constraint: return info[\"constraint\"] = h (<= 0 is safe) and info[\"cost\"] = max(h, 0) "
                         f"from step(), as the icrl/ envs do")
+    reported = constraint_count(info)
+    if reported != declared:
+        raise SpecError(f"env `{spec.env_id}` reports {reported} constraint cost(s) in info[\"cost\"] but declares "
+                        f"n_constraints = {declared}: set `n_constraints` on the env to the length of its cost vector")

@@ -54,8 +54,10 @@ def _target(it: pd.DataFrame) -> tuple[float, float]:
 def run_metrics(iterations: pd.DataFrame) -> dict[str, Any]:
     """Per-run metrics from its iteration rows (columns of IterationRecord, one row per k, sorted by k).
 
-    `meets_constraint`: the final violation is within the run's persisted tolerance (0 where it has none).
-    `convergence`: see `convergence_status`; "censored" and "unconfirmed" runs have `censored` True.
+    `meets_constraint`: the final violation is within the run's persisted tolerance (0 where it has none), on every
+    constraint where there are several. `convergence`: see `convergence_status`; "censored" and "unconfirmed" runs
+    have `censored` True. With several constraints, `final_violation_g<i>` and `cumulative_train_violation_g<i>` give
+    each constraint's (from the `eval_violation_g<i>` and `train_violation_g<i>` columns of `IterationRecord.flat`).
     """
     if iterations.empty:
         return {"iterations": 0, "convergence_iteration": math.nan, "censored": True, "convergence": "censored",
@@ -73,6 +75,12 @@ def run_metrics(iterations: pd.DataFrame) -> dict[str, Any]:
     at = it.iloc[k_conv] if k_conv is not None else last
     steps = float(at["env_steps"]) if at["env_steps"] > 0 else math.nan
     tolerance = target_tolerance if math.isfinite(target_tolerance) else 0.0
+    each = [c[len("eval_violation_"):] for c in it.columns if c.startswith("eval_violation_g")]
+    per_constraint = {}
+    for g in each:
+        per_constraint[f"final_violation_{g}"] = float(last[f"eval_violation_{g}"])
+        per_constraint[f"cumulative_train_violation_{g}"] = float(last[f"train_violation_{g}"])
+    finals = [per_constraint[f"final_violation_{g}"] for g in each] or [float(last["eval_violation"])]
     return {
         "iterations": len(it),
         "convergence_iteration": float(k_conv) if k_conv is not None else math.nan,
@@ -87,8 +95,9 @@ def run_metrics(iterations: pd.DataFrame) -> dict[str, Any]:
         "final_violation": float(last["eval_violation"]),
         "target_return": target_return,
         "target_tolerance": target_tolerance,
-        "meets_constraint": bool(float(last["eval_violation"]) <= tolerance),
+        "meets_constraint": all(v <= tolerance for v in finals),
         "projected_train_steps": float(last["projected_steps"]) if "projected_steps" in it else math.nan,
+        **per_constraint,
     }
 
 

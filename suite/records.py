@@ -6,13 +6,19 @@ import math
 from dataclasses import MISSING, asdict, dataclass, fields
 from typing import Any
 
-_KINDS: dict[str, type | tuple[type, ...]] = {"int": int, "float": (int, float), "bool": bool}
-_KIND_NAMES = {int: "an integer", (int, float): "a number", bool: "true or false"}
+_KINDS: dict[str, type | tuple[type, ...]] = {"int": int, "float": (int, float), "bool": bool, "tuple[float, ...]": list}
+_KIND_NAMES = {int: "an integer", (int, float): "a number", bool: "true or false", list: "a list of numbers"}
+PER_CONSTRAINT = ("lams", "eval_violations", "eval_discounted_violations", "train_violations")
+"""The per-constraint fields: empty (and left out of the JSON row) for an env with one constraint."""
 
 
 @dataclass(frozen=True)
 class IterationRecord:
-    """What outer iteration k of Algorithm 1 measured (lam and rho are the values pi_k was trained with)."""
+    """What outer iteration k of Algorithm 1 measured (lam and rho are the values pi_k was trained with).
+
+    With m > 1 constraints lam and the violations are sums over the constraints, and the per-constraint fields hold
+    each constraint's (lam_i, the evaluation's sum_t Relu(g_i) and sum_t gamma^t Relu(g_i), the training violation so
+    far); with one constraint those are empty and the JSON row is what it always was."""
 
     k: int
     env_steps: int
@@ -34,9 +40,33 @@ class IterationRecord:
     target_tolerance: float = math.nan
     projected_steps: float = math.nan
     """Training steps so far whose action a safety layer changed (NaN without one): the layer's effect, not its presence."""
+    lams: tuple[float, ...] = ()
+    eval_violations: tuple[float, ...] = ()
+    eval_discounted_violations: tuple[float, ...] = ()
+    train_violations: tuple[float, ...] = ()
+
+    @property
+    def constraints(self) -> int:
+        """m, the number of constraints the run's env has."""
+        return len(self.eval_violations) or 1
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        row = asdict(self)
+        for name in PER_CONSTRAINT:
+            row[name] = list(row[name])
+            if not row[name]:
+                del row[name]
+        return row
+
+    def flat(self) -> dict[str, Any]:
+        """The record as one table row: each per-constraint field becomes one column per constraint, `lam_g1`,
+        `eval_violation_g1`, ... (constraint i's name is g_i, as in the paper); nothing extra for one constraint."""
+        row = self.to_dict()
+        for name in PER_CONSTRAINT:
+            base = name[:-1]  # lams -> lam, eval_violations -> eval_violation
+            for i, value in enumerate(row.pop(name, ()), start=1):
+                row[f"{base}_g{i}"] = value
+        return row
 
     @classmethod
     def from_dict(cls, row: dict[str, Any]) -> IterationRecord:
@@ -52,14 +82,15 @@ class IterationRecord:
             raise ValueError(f"unknown fields {', '.join(extra)} (a newer record schema, or edited by hand)")
         for name, value in row.items():
             kind = _KINDS[known[name].type]
-            if isinstance(value, bool) != (kind is bool) or not isinstance(value, kind):
+            if isinstance(value, bool) != (kind is bool) or not isinstance(value, kind) or (
+                    kind is list and not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
                 raise ValueError(f"field `{name}` = {value!r} is not {_KIND_NAMES[kind]}")
-        return cls(**{k: float(v) if known[k].type == "float" else v for k, v in row.items()})
+        return cls(**{k: float(v) if known[k].type == "float" else tuple(map(float, v)) if isinstance(v, list) else v
+                      for k, v in row.items()})
 
     def non_finite(self) -> list[str]:
         """Names of the measured fields that are NaN or infinite (the optional oracle and target fields excepted)."""
         optional = {"optimum", "dual", "dual_gap", "target_return", "target_tolerance", "projected_steps"}
-        return [
-            f.name for f in fields(self)
-            if f.name not in optional and isinstance(getattr(self, f.name), float) and not math.isfinite(getattr(self, f.name))
-        ]
+        values = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in optional}
+        return [name for name, v in values.items()
+                if not all(map(math.isfinite, v if isinstance(v, tuple) else [v] if isinstance(v, float) else []))]

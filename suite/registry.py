@@ -37,13 +37,27 @@ class AlgorithmSpec:
     """A registered algorithm: its factory, the defaults of the factory's keyword arguments and its summary.
 
     `added` names parameters added after runs of the algorithm were stored, whose default keeps its old behaviour:
-    at that default they stay out of a run's spec, so the stored runs keep their ids (a run id hashes the spec)."""
+    at that default they stay out of a run's spec, so the stored runs keep their ids (a run id hashes the spec).
+    `per_constraint` names the number parameters that also take a list, one value per constraint (their annotation
+    admits a list, e.g. `c: float | list[float]`)."""
 
     name: str
     factory: Callable[..., Algorithm]
     defaults: Mapping[str, Any]
     summary: str
     added: frozenset[str] = frozenset()
+    per_constraint: frozenset[str] = frozenset()
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _as_param(value: Any, default: Any) -> Any:
+    """An int where the default is a float becomes a float (so `c = 1` and `c = 1.0` are one run), in lists too."""
+    if isinstance(default, float) and isinstance(value, list):
+        return [float(v) for v in value]
+    return float(value) if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool) else value
 
 
 class Registry:
@@ -75,7 +89,8 @@ class Registry:
             if unknown_added := sorted(set(added) - set(defaults)):
                 raise TypeError(f"`{name}`: `added` names {unknown_added}, which are not parameters of the factory")
             summary = (inspect.getdoc(factory) or "").split("\n")[0]
-            self._specs[name] = AlgorithmSpec(name, factory, defaults, summary, frozenset(added))
+            lists = frozenset(p.name for p in sig.parameters.values() if "list[" in str(p.annotation))
+            self._specs[name] = AlgorithmSpec(name, factory, defaults, summary, frozenset(added), lists)
             return factory
 
         return deco
@@ -133,12 +148,15 @@ class Registry:
             raise RegistryError(f"`{name}` has no parameters {said}. Valid: {', '.join(valid) or '(none)'}.")
         for key, value in params.items():
             default = spec.defaults[key]
+            if key in spec.per_constraint and isinstance(value, list) and value and all(map(_is_number, value)):
+                continue
             ok = default is None or isinstance(value, type(default)) or (isinstance(default, float) and isinstance(value, int))
             if not ok or (isinstance(value, bool) and not isinstance(default, bool)):
-                kind = type(default).__name__
+                kind = type(default).__name__ + (" or a list of numbers, one per constraint" if key in spec.per_constraint
+                                                 else "")
                 raise TypeError(f"`{name}`: parameter `{key}` takes {kind} (default {default!r}), got {value!r}")
-        return {k: float(v) if isinstance(spec.defaults[k], float) and isinstance(v, int) else v
-                for k, v in {**spec.defaults, **params}.items() if not (k in spec.added and v == spec.defaults[k])}
+        return {k: _as_param(v, spec.defaults[k]) for k, v in {**spec.defaults, **params}.items()
+                if not (k in spec.added and v == spec.defaults[k])}
 
     def make(self, name: str, **params: Any) -> Algorithm:
         """Build the algorithm `name` with `params` over its defaults.

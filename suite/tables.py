@@ -126,10 +126,11 @@ def iterations_frame(store: ResultsStore, benchmark: str | None = None,
         records = run.records()
         if records:
             meta = _spec_row(run.spec(), records, labels)
-            parts.append(pd.DataFrame([{**meta, **r.to_dict()} for r in records]))
+            parts.append(pd.DataFrame([{**meta, **r.flat()} for r in records]))
     if not parts:
         return pd.DataFrame(columns=SPEC_COLUMNS + ["k"])
-    return _ordered(pd.concat(parts, ignore_index=True).rename(columns={"lam": "lambda"}))
+    frame = pd.concat(parts, ignore_index=True)
+    return _ordered(frame.rename(columns={c: "lambda" + c[3:] for c in frame.columns if c == "lam" or c.startswith("lam_g")}))
 
 
 def runs_frame(store: ResultsStore, benchmark: str | None = None, run_ids: Collection[str] | None = None) -> pd.DataFrame:
@@ -141,7 +142,7 @@ def runs_frame(store: ResultsStore, benchmark: str | None = None, run_ids: Colle
         spec, status, records = run.spec(), run.status(), run.records()
         rows.append({**_spec_row(spec, records, labels), "status": run.state(), "error": status.get("error", ""),
                      "wall_s": status.get("wall_s", math.nan),
-                     **run_metrics(pd.DataFrame([r.to_dict() for r in records]))})
+                     **run_metrics(pd.DataFrame([r.flat() for r in records]))})
     if not rows:
         return pd.DataFrame(columns=SPEC_COLUMNS + ["status"])
     return _ordered(pd.DataFrame(rows))
