@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import shutil
@@ -20,7 +21,7 @@ from icrl_bench.envs.targets import Target, target_of
 from icrl_bench.suite.context import RunContext
 from icrl_bench.suite.errors import SpecError
 from icrl_bench.suite.records import IterationRecord
-from icrl_bench.suite.spec import RunSpec, divisor_below
+from icrl_bench.suite.spec import RunSpec, divisor_below, json_key
 
 
 @dataclass
@@ -47,11 +48,7 @@ class MultiplierMethod:
             raise SpecError(f"`{spec.algo}`: an in-learner update every {every} training steps must divide "
                             f"budget.steps_per_iter = {steps}, so that no update window spans two iterations; use a "
                             f"divisor of {steps} (e.g. {divisor_below(steps, every)})")
-        env = gym.make(spec.env_id, **spec.env_kwargs)
-        try:
-            for_constraints(self.multipliers, declared_constraints(env))
-        finally:
-            env.close()
+        for_constraints(self.multipliers, _constraints_of(spec.env_id, json_key(dict(spec.env_kwargs))))
         check_solver(spec, self.safety_layer)
 
     def run(self, ctx: RunContext) -> Iterator[IterationRecord]:
@@ -68,6 +65,16 @@ class MultiplierMethod:
             if close is not None:
                 close()
             env.close()
+
+
+@functools.cache
+def _constraints_of(env_id: str, env_kwargs: str) -> int:
+    """m of an env (its JSON-keyed kwargs), made once per process however many pre-flights ask."""
+    env = gym.make(env_id, **json.loads(env_kwargs))
+    try:
+        return declared_constraints(env)
+    finally:
+        env.close()
 
 
 def _outer_loop(ctx: RunContext, solver: InnerSolver, m: MultiplierRule, target: Target | None,

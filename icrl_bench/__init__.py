@@ -3,10 +3,10 @@ reward shaping and safety layers). One import name; the folders `suite/`, `basel
 source tree install as `icrl_bench.suite`, `icrl_bench.baselines`, `icrl_bench.envs` and `icrl_bench.reports`.
 
 The public API for plugins is here, each name imported on first use (so `import icrl_bench` stays cheap):
-`register` and `ALGORITHMS` (the registry), the multiplier-rule interfaces `MultiplierRule`, `InLearnerRule` and
-`TrainingCosts`, the built-in rule `Multipliers` and loop `MultiplierMethod`, what an algorithm sees and yields
-(`RunContext`, `RunSpec`, `Budget`, `Evaluation`, `IterationRecord`), and the error types (`SuiteError`,
-`ParameterError`, with `check_range`).
+`register` and `ALGORITHMS` (the registry), the multiplier-rule interfaces `MultiplierRule`, `InLearnerRule`,
+`ConstraintAware` (one multiplier per constraint) and `TrainingCosts`, the built-in rule `Multipliers` and loop
+`MultiplierMethod`, what an algorithm sees and yields (`RunContext`, `RunSpec`, `Budget`, `Evaluation`,
+`IterationRecord`), and the error types (`SuiteError`, `ParameterError`, with `check_range`).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ _API = {
     "MultiplierRule": "icrl_bench.baselines.multipliers",
     "InLearnerRule": "icrl_bench.baselines.multipliers",
     "TrainingCosts": "icrl_bench.baselines.multipliers",
+    "ConstraintAware": "icrl_bench.baselines.multipliers",
     "Multipliers": "icrl_bench.baselines.multipliers",
     "MultiplierMethod": "icrl_bench.baselines.outer_loop",
     "Evaluation": "icrl_bench.baselines.solver",

@@ -164,6 +164,29 @@ def iteration_figures(iterations: pd.DataFrame, out: Path, prefix: str, order: l
                 "Duality gap vs outer iteration" + (" (paper Fig 2b)" if exact else ""),
                 "d(λ_k) − p* of every configuration whose multiplier λ_k moves, with d(λ) = max_π R(π, λ, 0) and p* the "
                 "LP optimum; mean ± 1 std over seeds (the paper's Fig 2b draws the Lagrangian's)."))
+    return figs + constraint_figures(iterations, out, prefix, order, keep)
+
+
+def constraint_figures(iterations: pd.DataFrame, out: Path, prefix: str, order: list[str] | None = None,
+                       keep: Focus | None = None) -> list[Figure]:
+    """Where the env has several constraints: each constraint's violation vs outer iteration, and its multiplier
+    λ_i vs outer iteration (one figure per λ_i, a line per configuration); nothing for one constraint."""
+    names = sorted((c[len("eval_violation_"):] for c in iterations.columns if re.fullmatch(r"eval_violation_g\d+", c)),
+                   key=lambda g: int(g[1:]))
+    figs = []
+    for g in names:
+        figs.append(Figure(
+            _lineplot(iterations, "k", f"eval_violation_{g}", "outer iteration k", f"violation of {g}",
+                      f"violation of {g} vs iteration", out / f"{prefix}_violation_{g}.png", order, keep=keep),
+            f"Violation of constraint {g} vs outer iteration",
+            f"Σ_t Relu({g}) of each iterate π_k on the unshaped env, this constraint alone; mean ± 1 std over seeds."
+            + _second_panel(keep)))
+        figs.append(Figure(
+            _lineplot(iterations, "k", f"lambda_{g}", "outer iteration k", f"λ of {g}", f"multiplier of {g}",
+                      out / f"{prefix}_lambda_{g}.png", order),
+            f"Multiplier of constraint {g} vs outer iteration",
+            f"λ_{g[1:]} that π_k was trained with (its own dual step on {g}'s violation; reward shaping's is fixed at "
+            f"−c); mean ± 1 std over seeds."))
     return figs
 
 

@@ -48,7 +48,7 @@ def test_unknown_env_in_a_preset(tmp_path, finished, capsys):
     body = _grid().replace("icrl/Grid-v0", "icrl/Grd-v0")
     err = _refused(finished, ["run", str(_preset(tmp_path, body))], capsys)
     assert "(env icrl/Grd-v0), [[experiment.algo]] 1 (`al-rl`): no env `icrl/Grd-v0`. Did you mean `icrl/Grid-v0`? " \
-           "The suite's: icrl/Grid-v0, icrl/LinearSystem-v0" in err
+           "The suite's: icrl/Grid-v0, icrl/GridTwoConstraints-v0, icrl/LinearSystem-v0" in err
 
 
 def test_unknown_preset(finished, capsys):
