@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import shutil
@@ -13,13 +14,14 @@ from pathlib import Path
 import gymnasium as gym
 
 from icrl_bench import envs  # noqa: F401  (registers the icrl/ ids)
-from icrl_bench.baselines.multipliers import MultiplierRule, update_every
+from icrl_bench.baselines.multipliers import MultiplierRule, for_constraints, total, update_every
 from icrl_bench.baselines.solver import InnerSolver, check_solver, make_solver
+from icrl_bench.envs.costs import declared_constraints
 from icrl_bench.envs.targets import Target, target_of
 from icrl_bench.suite.context import RunContext
 from icrl_bench.suite.errors import SpecError
 from icrl_bench.suite.records import IterationRecord
-from icrl_bench.suite.spec import RunSpec, divisor_below
+from icrl_bench.suite.spec import RunSpec, divisor_below, json_key
 
 
 @dataclass
@@ -28,7 +30,8 @@ class MultiplierMethod:
 
     `multipliers` is any MultiplierRule (AL-RL's Multipliers, PID-Lagrangian's, an out-of-tree one); a resumed run
     restores it with its own `with_state`; a rule with an `update_every` also moves inside the learner (see
-    InLearnerRule). `safety_layer=True` puts the env's safety layer between policy and env.
+    InLearnerRule); on an env with m > 1 constraints it gets one multiplier per constraint (see ConstraintAware).
+    `safety_layer=True` puts the env's safety layer between policy and env.
     """
 
     multipliers: MultiplierRule
@@ -45,6 +48,7 @@ class MultiplierMethod:
             raise SpecError(f"`{spec.algo}`: an in-learner update every {every} training steps must divide "
                             f"budget.steps_per_iter = {steps}, so that no update window spans two iterations; use a "
                             f"divisor of {steps} (e.g. {divisor_below(steps, every)})")
+        for_constraints(self.multipliers, _constraints_of(spec.env_id, json_key(dict(spec.env_kwargs))))
         check_solver(spec, self.safety_layer)
 
     def run(self, ctx: RunContext) -> Iterator[IterationRecord]:
@@ -54,12 +58,23 @@ class MultiplierMethod:
         try:
             solver = make_solver(ctx, env, self.safety_layer)
             target = target_of(env)
-            yield from _outer_loop(ctx, solver, self.multipliers, target, self.safety_layer)
+            rule = for_constraints(self.multipliers, declared_constraints(env))
+            yield from _outer_loop(ctx, solver, rule, target, self.safety_layer)
         finally:
             close = getattr(solver, "close", None)  # the solver's own evaluation envs
             if close is not None:
                 close()
             env.close()
+
+
+@functools.cache
+def _constraints_of(env_id: str, env_kwargs: str) -> int:
+    """m of an env (its JSON-keyed kwargs), made once per process however many pre-flights ask."""
+    env = gym.make(env_id, **json.loads(env_kwargs))
+    try:
+        return declared_constraints(env)
+    finally:
+        env.close()
 
 
 def _outer_loop(ctx: RunContext, solver: InnerSolver, m: MultiplierRule, target: Target | None,
@@ -77,9 +92,9 @@ def _outer_loop(ctx: RunContext, solver: InnerSolver, m: MultiplierRule, target:
         ev = solver.evaluate()
         oracle = solver.oracle(lam)
         wall += time.perf_counter() - t0
-        solved = target.solved(ev.ret, ev.violation) if target else False
+        solved = target.solved(ev.ret, ev.violation, ev.violations) if target else False
         record = IterationRecord(
-            k=k, env_steps=solver.env_steps, wall_s=wall, lam=lam, rho=rho,
+            k=k, env_steps=solver.env_steps, wall_s=wall, lam=total(lam), rho=rho,
             eval_return=ev.ret, eval_violation=ev.violation, eval_discounted_violation=ev.discounted_violation,
             train_violation=solver.train_violation, train_violation_steps=solver.train_violation_steps,
             solved=solved, optimum=oracle.get("optimum", math.nan), dual=oracle.get("dual", math.nan),
@@ -87,6 +102,9 @@ def _outer_loop(ctx: RunContext, solver: InnerSolver, m: MultiplierRule, target:
             target_return=target.return_threshold if target else math.nan,
             target_tolerance=target.violation_tolerance if target else math.nan,
             projected_steps=float(getattr(solver, "projected_steps", math.nan)) if safety_layer else math.nan,
+            lams=lam if isinstance(lam, tuple) else (), eval_violations=ev.violations,
+            eval_discounted_violations=ev.discounted_violations,
+            train_violations=tuple(getattr(solver, "train_violations", ())) if ev.violations else (),
         )
         ctx.progress({"k": k, "lam": lam, "rho": rho, "eval_return": ev.ret, "eval_violation": ev.violation,
                       "env_steps": solver.env_steps})
