@@ -93,6 +93,22 @@ def test_too_large_a_rho0_lowers_the_final_return():
     assert got["C3"] == ["contradicted"]
 
 
+def test_a_return_bought_by_violating_is_not_the_best_smaller_rho0():
+    """ρ0 = 0.5 ends with the highest return but violates in every seed (as the two-constraint grid's ρ0 = 0.1 does):
+    C3 compares the best ρ0 whose final policies meet the constraint, and says that it did."""
+    rows = _grid(lambda r, s: 3.0, return_of=lambda r, s: {0.5: 200.0, 1.0: 95.0, 2.0: 100.0}.get(r, 90.0) + s)
+    for row in rows:
+        row["meets_constraint"] = row["params"].get("rho0") != 0.5
+    frame = claims_frame(pd.DataFrame(rows), reps=300, poi_reps=100)
+    c3 = frame[frame.claim == "C3"].iloc[0]
+    assert c3.verdict == "contradicted" and c3.comparison.startswith("best feasible smaller ρ0 al-rl")
+    assert "rho0=1" in c3.comparison.split(" vs ")[0]
+    for row in rows:
+        row["meets_constraint"] = False
+    c3 = claims_frame(pd.DataFrame(rows), reps=300, poi_reps=100).query("claim == 'C3'").iloc[0]
+    assert c3.verdict == "supported" and "none meets the constraint" in c3.comparison
+
+
 def _matched(al_conv: float, lag_conv: float, lag_lr: float = 0.01, seeds: int = SEEDS) -> list[dict]:
     rows = [_run("al-rl", {"rho0": 1.0, "c_rho": 1.0, "lr": 0.01, "lam0": 0.0}, s, al_conv + 0.1 * s, al_conv + s)
             for s in range(seeds)]
