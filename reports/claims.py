@@ -271,10 +271,16 @@ def _env_claims(done: pd.DataFrame, reps: int, poi_reps: int, seed: int) -> Iter
 def _too_large(family: dict[float, Group], reps: int, seed: int) -> Iterator[dict]:
     """C3: the best of the smaller ρ0 (by mean final return) against the largest ρ0, on final return; the best among
     the smaller ρ0 whose final policies meet the constraint in every seed where some do (a return bought by violating
-    is no evidence that a large ρ0 costs return), else among all of them, and the comparison says so."""
+    is no evidence that a large ρ0 costs return), else among all of them, and the comparison says so. Not applicable
+    where only the largest ρ0 meets it: a feasible policy's return against violating ones tests nothing."""
     largest = max(family)
     smaller = [r for r in family if r != largest]
     feasible = [r for r in smaller if _meets(family[r].runs)]
+    if not feasible and _meets(family[largest].runs):
+        yield _row("C3", f"smaller ρ0 vs largest {family[largest].label}", NOT_APPLICABLE,
+                   "only the largest ρ0's final policies meet the constraint in every seed; a smaller ρ0's higher "
+                   "return is bought by violating it")
+        return
     best = max(feasible or smaller, key=lambda r: (float(np.mean(_return(family[r].runs))), -r))
     which = "best feasible smaller ρ0" if feasible else "best smaller ρ0 (none meets the constraint)"
     comparison = f"{which} {family[best].label} vs largest {family[largest].label}"

@@ -107,6 +107,10 @@ def test_a_return_bought_by_violating_is_not_the_best_smaller_rho0():
         row["meets_constraint"] = False
     c3 = claims_frame(pd.DataFrame(rows), reps=300, poi_reps=100).query("claim == 'C3'").iloc[0]
     assert c3.verdict == "supported" and "none meets the constraint" in c3.comparison
+    for row in rows:
+        row["meets_constraint"] = row["params"].get("rho0") == 2.0  # only the largest: nothing to compare it with
+    c3 = claims_frame(pd.DataFrame(rows), reps=300, poi_reps=100).query("claim == 'C3'").iloc[0]
+    assert c3.verdict == "not applicable" and "bought by violating" in c3.numbers
 
 
 def _matched(al_conv: float, lag_conv: float, lag_lr: float = 0.01, seeds: int = SEEDS) -> list[dict]:
