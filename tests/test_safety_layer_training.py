@@ -181,3 +181,32 @@ def test_the_one_step_layer_removes_z1_violation_on_the_linear_system_and_adds_z
     assert safe_z1 == 0.0 < plain_z1  # the constraint the action reaches in one step is kept
     assert safe_z2 > plain_z2  # the one it cannot reach gets worse, and so does the violation
     assert (plain, safe) == (pytest.approx(plain_cost, abs=1e-4), pytest.approx(safe_cost, abs=1e-4))
+
+
+def _violation_recall(epochs: int) -> float:
+    """The share of held-out random highway steps with h(s') > 0 that a model fitted as `highway.toml`'s shield is
+    (300 random steps, `epochs` passes) predicts unsafe for the action taken."""
+    import torch
+
+    from icrl_bench.baselines.projection import LinearConstraintModel, collect_random
+
+    env = gym.make("icrl/ConstrainedHighway-v0")
+    obs, act, h = collect_random(env, 300, "constraint", seed=99_991)  # the layer's data seed for run seed 0
+    test_obs, test_act, test_h = collect_random(env, 300, "constraint", seed=12_345)
+    env.close()
+    model = LinearConstraintModel(obs.shape[1], act.shape[1], h.shape[1])
+    torch.manual_seed(0)
+    model.fit(obs, act, h, epochs=epochs, seed=0)
+    with torch.no_grad():
+        predicted = model.predict(torch.as_tensor(test_obs), torch.as_tensor(test_act)).numpy()[:, 0]
+    unsafe = test_h[:, 0] > 0
+    assert unsafe.mean() > 0.1  # random driving violates the headway often: there is something to learn
+    return float(np.mean(predicted[unsafe] > 0))
+
+
+def test_the_highway_shield_as_fitted_in_its_preset_predicts_no_violation():
+    """Why the highway preset's learned shield changed no training action in 9 of 10 seeds (2026-12-16's runs): with
+    300 samples and the default 30 epochs (60 Adam steps) the model stays near the mean of h and predicts no step
+    unsafe; given 300 epochs the same data gives a model that flags a good share of the violations."""
+    assert _violation_recall(epochs=30) == 0.0
+    assert _violation_recall(epochs=300) > 0.3
