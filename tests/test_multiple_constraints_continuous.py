@@ -118,3 +118,39 @@ def test_the_exact_safety_layer_projects_with_two_constraints(tmp_path):
     assert execute(spec, store) == "done"
     records = store.run(spec).records()
     assert records[-1].projected_steps > 0 and len(records[-1].train_violations) == 2
+
+
+def _open_loop(constrained: tuple[int, ...]) -> np.ndarray:
+    """States z_1..z_30 of the best action sequence from Example 1's start with z_i <= 0 imposed for i in
+    `constrained` only (the discounted QP over 30 steps, gamma = 0.98, |a| <= 2)."""
+    from scipy.optimize import minimize
+
+    env = gym.make(ENV).unwrapped
+    A, b, z0, gamma, horizon = env.A, env.B[:, 0], env.initial_state, 0.98, 30
+
+    def states(a: np.ndarray) -> np.ndarray:
+        z, out = z0.copy(), []
+        for t in range(horizon):
+            z = A @ z + b * a[t]
+            out.append(z)
+        return np.array(out)
+
+    def cost(a: np.ndarray) -> float:
+        zs = np.vstack([z0, states(a)[:-1]])
+        return float(sum(gamma**t * (zs[t] @ zs[t] + a[t] ** 2) for t in range(horizon)))
+
+    cons = [{"type": "ineq", "fun": lambda a, i=i: -states(a)[:, i]} for i in constrained]
+    res = minimize(cost, np.zeros(horizon), method="SLSQP", constraints=cons, bounds=[(-2.0, 2.0)] * horizon,
+                   options={"ftol": 1e-12, "maxiter": 500})
+    assert res.success
+    return states(res.x)
+
+
+def test_on_the_linear_system_only_the_second_state_constraint_binds():
+    """Why `icrl/LinearSystemTwoConstraints-v0` is no benchmark of competing constraints: unconstrained, both z_1 and
+    z_2 go positive, but the best sequence under z_2 <= 0 alone already keeps z_1 <= 0 (z_1 binds only when alone)."""
+    free = _open_loop(())
+    assert free[:, 0].max() > 0.05 and free[:, 1].max() > 0.1
+    only_first, only_second = _open_loop((0,)), _open_loop((1,))
+    assert only_first[:, 1].max() > 1e-3  # z_1 <= 0 alone leaves z_2 violated
+    assert only_second[:, 0].max() <= 1e-6  # z_2 <= 0 alone satisfies z_1 <= 0 too
