@@ -31,6 +31,9 @@ class SafetyLayer:
         self.model: LinearConstraintModel | None = None
         self.fitted = False
         self._fn: ModelFn | None = None
+        self.diagnostics: dict[str, float] = {}
+        """How the learned model fits its own data (empty for the exact model): R^2 of h(s'), the share of steps that
+        violate, and the share of those it predicts unsafe for the action taken."""
 
     def attach(self, env: gym.Env) -> ProjectionWrapper:
         """`env` behind a projection this layer drives (armed at once when the layer is already fitted)."""
@@ -48,7 +51,8 @@ class SafetyLayer:
                                          seed=seed * 100_003 + 99_991)
             self.model = LinearConstraintModel(obs.shape[1], act.shape[1], h.shape[1])
             torch.manual_seed(seed)
-            self.model.fit(obs, act, h, epochs=self.opts.safety_epochs, seed=seed)
+            mse = self.model.fit(obs, act, h, epochs=self.opts.safety_epochs, seed=seed)
+            self.diagnostics = _fit_diagnostics(self.model, obs, act, h, mse)
         self._fitted()
 
     def save(self, path: Path) -> None:
@@ -88,6 +92,19 @@ class SafetyLayer:
             raise ValueError(f"learner_kwargs `safety_signal` = {opts.safety_signal!r}: {spec.env_id}'s step() info has "
                              f"no `{key}`.{did_you_mean(key, numeric)} Its numeric entries: {', '.join(numeric)} "
                              f"(a leading '-' negates one, e.g. a margin that is > 0 when safe)")
+
+
+def _fit_diagnostics(model: LinearConstraintModel, obs: np.ndarray, act: np.ndarray, h: np.ndarray,
+                     mse: float) -> dict[str, float]:
+    """The fitted model on its own random-action data: a model that predicts no violation cannot shield (the layer
+    would be the unconstrained learner), so the report shows these beside the layer's projected steps."""
+    with torch.no_grad():
+        predicted = model.predict(torch.as_tensor(obs), torch.as_tensor(act)).numpy()
+    unsafe = h > 0
+    variance = float(np.var(h))
+    return {"safety model R^2 on its data": 1.0 - mse / variance if variance > 0 else float("nan"),
+            "share of its data's steps that violate": float(unsafe.mean()),
+            "share of those it predicts unsafe": float((predicted[unsafe] > 0).mean()) if unsafe.any() else float("nan")}
 
 
 def exact_model(base: gym.Env, env_id: str) -> Any:

@@ -41,7 +41,7 @@ from icrl_bench.baselines.solver import Evaluation
 from icrl_bench.envs.costs import declared_constraints
 from icrl_bench.suite.context import RunContext
 from icrl_bench.suite.spec import RunSpec, divisor_below
-from icrl_bench.suite.store import ROLLOUT_FILE
+from icrl_bench.suite.store import DIAGNOSTICS_FILE, ROLLOUT_FILE
 
 
 class _CurveCallback(BaseCallback):
@@ -152,6 +152,8 @@ class SB3Solver:
         self._set_weights(rule.lam, rule.rho)
         if self.safety is not None and not self.safety.fitted:
             self.safety.fit(self.acc, self.seed)  # random-action steps of a learned model count as training
+            if self.safety.diagnostics:
+                self.ctx.save_artifact(DIAGNOSTICS_FILE, json.dumps(self.safety.diagnostics))
             if self.eval_every and self.acc.steps and self.acc.steps % self.eval_every == 0:
                 self.log_curve()
         self.iteration_start = self.acc.steps

@@ -12,7 +12,7 @@ import pandas as pd
 
 from icrl_bench.reports import aggregate
 from icrl_bench.reports.claims import CLAIM_COLUMNS, claim_rows, claims_frame, conclusive_envs
-from icrl_bench.reports.data import curves_frame, rollouts_frame, total_env_steps
+from icrl_bench.reports.data import curves_frame, diagnostics_columns, rollouts_frame, total_env_steps
 from icrl_bench.reports.figures import (
     Figure,
     Focus,
@@ -213,7 +213,7 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, a
     steps = total_env_steps(iters)
     runs = runs.assign(total_env_steps=runs.run_id.map(steps))
     smoke = set().union(*(smoke_run_ids(store, b, benchmark if selection else None) for b in runs.benchmark.unique()))
-    runs = runs.assign(smoke=runs.run_id.isin(smoke))
+    runs = diagnostics_columns(store, runs.assign(smoke=runs.run_id.isin(smoke)), name)
     verdicts = claims_frame(runs)
     board = leaderboard(runs)
     curves, rollouts = curves_frame(store, runs, name), rollouts_frame(store, runs, name)

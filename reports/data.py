@@ -13,7 +13,7 @@ import logging
 
 import pandas as pd
 
-from icrl_bench.suite.store import ROLLOUT_FILE, ResultsStore
+from icrl_bench.suite.store import DIAGNOSTICS_FILE, ROLLOUT_FILE, ResultsStore
 
 log = logging.getLogger(__name__)
 _ALIASES = {"return": "eval_return", "violation": "eval_violation", "v_x": "x_velocity"}
@@ -52,6 +52,24 @@ def rollouts_frame(store: ResultsStore, runs: pd.DataFrame, benchmark: str | Non
                 parts.append(_labelled(rows, run.path.name, configs))
     frame = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
     return frame if {"t", "x_velocity"} <= set(frame.columns) else pd.DataFrame()
+
+
+def diagnostics_columns(store: ResultsStore, runs: pd.DataFrame, benchmark: str | None = None) -> pd.DataFrame:
+    """`runs` with one `diagnostic: <name>` column per number an algorithm kept in a run's `diagnostics.json`
+    (NaN where a run kept none)."""
+    values: dict[str, dict[str, float]] = {}
+    for run in store.runs(benchmark):
+        path = run.path / DIAGNOSTICS_FILE
+        if path.exists() and run.path.name in set(runs.run_id):
+            try:
+                kept = json.loads(path.read_text())
+            except json.JSONDecodeError:
+                continue  # a damaged optional file loses its note, not the report
+            if isinstance(kept, dict):
+                for name, value in kept.items():
+                    if isinstance(value, int | float) and not isinstance(value, bool):
+                        values.setdefault(f"diagnostic: {name}", {})[run.path.name] = float(value)
+    return runs.assign(**{column: runs.run_id.map(by_run) for column, by_run in sorted(values.items())})
 
 
 def total_env_steps(iterations: pd.DataFrame) -> pd.Series:

@@ -49,7 +49,8 @@ def return_line(runs: pd.DataFrame) -> str:
 
 def env_notes(runs: pd.DataFrame) -> list[tuple[str, str]]:
     """The (label, text) lines shown above an env's leaderboard."""
-    return [("target", target_line(runs)), ("final return", return_line(runs)), *projection_lines(runs)]
+    return [("target", target_line(runs)), ("final return", return_line(runs)), *projection_lines(runs),
+            *diagnostic_lines(runs)]
 
 
 def projection_lines(runs: pd.DataFrame) -> list[tuple[str, str]]:
@@ -64,6 +65,20 @@ def projection_lines(runs: pd.DataFrame) -> list[tuple[str, str]]:
         idle = int((steps == 0).sum())
         lines.append(("safety layer", f"{config}: it changed {steps.mean():,.0f}{share} training steps' actions (mean "
                       f"over {len(g)} seeds){f'; none at all in {idle} seeds' if idle else ''}"))
+    return lines
+
+
+def diagnostic_lines(runs: pd.DataFrame) -> list[tuple[str, str]]:
+    """Per configuration, the numbers its algorithm kept about its runs (`diagnostics.json`), mean over seeds."""
+    done, lines = runs[runs.status == "done"], []
+    columns = [c for c in done.columns if c.startswith("diagnostic: ")]
+    if not columns:
+        return []
+    for config, g in done.groupby("config", sort=True):
+        kept = [(c.removeprefix("diagnostic: "), g[c].dropna()) for c in columns if g[c].notna().any()]
+        if kept:
+            text = "; ".join(f"{name} {values.mean():.3g}" for name, values in kept)
+            lines.append(("diagnostics", f"{config}: {text} (mean over {max(len(v) for _, v in kept)} seeds)"))
     return lines
 
 

@@ -28,6 +28,9 @@ from icrl_bench.suite.records import IterationRecord
 from icrl_bench.suite.spec import RunSpec
 
 ROLLOUT_FILE = "rollout.jsonl"
+DIAGNOSTICS_FILE = "diagnostics.json"
+"""An algorithm's own named numbers about its run (a JSON object of name -> number), shown above the env's
+leaderboard as the mean over seeds per configuration: e.g. how well a learned safety model fits its data."""
 _OWN_FILES = ("spec.json", "status.json", "iterations.jsonl", "curve.jsonl", "checkpoint")
 """Beside the records: one row per step of the final policy's first evaluation episode (the v_x(t) figure)."""
 STORE_SCHEMA = 1

@@ -210,3 +210,23 @@ def test_the_highway_shield_as_fitted_in_its_preset_predicts_no_violation():
     unsafe; given 300 epochs the same data gives a model that flags a good share of the violations."""
     assert _violation_recall(epochs=30) == 0.0
     assert _violation_recall(epochs=300) > 0.3
+
+
+def test_a_learned_layer_keeps_how_its_model_fits_and_the_report_shows_it(tmp_path):
+    from icrl_bench.reports.build import build_report
+    from icrl_bench.suite.execution import execute
+    from icrl_bench.suite.store import DIAGNOSTICS_FILE, ResultsStore
+
+    spec = RunSpec(benchmark="diag", algo="safety-layer", params={}, env_id="icrl/LinearSystem-v0", seed=0,
+                   learner="SAC", learner_kwargs={"policy_kwargs": {"net_arch": [16]}, "batch_size": 16,
+                                                  "learning_starts": 40, "safety_pretrain_steps": 200,
+                                                  "safety_epochs": 2},
+                   budget=Budget(iterations=1, steps_per_iter=60, eval_episodes=1, eval_every=0))
+    store = ResultsStore(tmp_path / "results")
+    assert execute(spec, store) == "done"
+    kept = __import__("json").loads((store.run(spec).path / DIAGNOSTICS_FILE).read_text())
+    assert set(kept) == {"safety model R^2 on its data", "share of its data's steps that violate",
+                         "share of those it predicts unsafe"}
+    assert kept["safety model R^2 on its data"] <= 1.0 and 0.0 < kept["share of its data's steps that violate"] <= 1.0
+    md = build_report(store, tmp_path / "report")[0].read_text()
+    assert "**diagnostics**: safety-layer: safety model R^2 on its data" in md
