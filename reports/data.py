@@ -63,7 +63,7 @@ def diagnostics_columns(store: ResultsStore, runs: pd.DataFrame, benchmark: str 
         if path.exists() and run.path.name in set(runs.run_id):
             try:
                 kept = json.loads(path.read_text())
-            except json.JSONDecodeError:
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError):
                 continue  # a damaged optional file loses its note, not the report
             if isinstance(kept, dict):
                 for name, value in kept.items():
