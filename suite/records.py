@@ -45,11 +45,6 @@ class IterationRecord:
     eval_discounted_violations: tuple[float, ...] = ()
     train_violations: tuple[float, ...] = ()
 
-    @property
-    def constraints(self) -> int:
-        """m, the number of constraints the run's env has."""
-        return len(self.eval_violations) or 1
-
     def to_dict(self) -> dict[str, Any]:
         row = asdict(self)
         for name in PER_CONSTRAINT:

@@ -53,6 +53,9 @@ class Summary:
 
 
 def _fmt(value: Any) -> str:
+    """A live figure: 4 significant digits, each entry of a per-constraint tuple too."""
+    if isinstance(value, tuple):
+        return "(" + ", ".join(map(_fmt, value)) + ")"
     return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 

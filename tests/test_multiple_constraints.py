@@ -179,3 +179,9 @@ def test_a_penalty_on_one_constraint_leaves_the_other_violated(two_store):
     assert not shaped.meets_constraint.any()
     lag = runs[runs.algo == "lagrangian"]
     assert (lag.final_violation_g1 == 0).all() and (lag.final_violation_g2 == 0).all() and lag.meets_constraint.all()
+
+
+def test_the_live_display_shows_each_multiplier():
+    from icrl_bench.suite.runner import _fmt
+
+    assert _fmt((-0.5116009, -0.76952)) == "(-0.5116, -0.7695)" and _fmt(-1.23456) == "-1.235"
