@@ -41,8 +41,9 @@ class AccountingWrapper(gym.Wrapper):
         self.steps += 1
         self.violation += cost
         self.violation_steps += cost > 0
-        each = costs_of(info) if self.violations is not None else cost
+        each = cost
         if self.violations is not None:
+            each = costs_of(info)
             self.violations += each
             self.episode_each += self.episode[0] * np.asarray(each)
         shaped = float(surrogate(float(reward), each, self.lam, self.rho))

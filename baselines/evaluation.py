@@ -37,11 +37,7 @@ def evaluate(model: BaseAlgorithm, envs: list[gym.Env], gamma: float,
             if not (terminated or truncated):
                 running.append(i)
         active, disc, t = running, disc * gamma, t + 1
-    if m == 1:
-        ev = Evaluation(ret=float(ret.mean()), violation=float(viol.mean()), discounted_violation=float(dviol.mean()))
-    else:
-        ev = Evaluation.of(ret.mean(), viol.mean(axis=0), dviol.mean(axis=0))
-    return ev, rollout
+    return Evaluation.of(ret.mean(), viol.mean(axis=0), dviol.mean(axis=0)), rollout
 
 
 def stack_observations(observations: list[Any]) -> Any:

@@ -90,12 +90,6 @@ class PolicyIterationSolver:
 
     def evaluate(self) -> Evaluation:
         m = self.model
-        if m.n_constraints == 1:
-            return Evaluation(
-                ret=m.discounted(self.policy, m.R),
-                violation=m.accumulated(self.policy, m.cost, self.horizon),
-                discounted_violation=m.discounted(self.policy, m.cost),
-            )
         return Evaluation.of(m.discounted(self.policy, m.R), m.accumulated_each(self.policy, m.cost, self.horizon),
                              m.discounted_each(self.policy, m.cost))
 

@@ -11,7 +11,7 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
 from icrl_bench.baselines.multipliers import Lam, surrogate
-from icrl_bench.envs.costs import cost_of, costs_of
+from icrl_bench.envs.costs import costs_of
 
 
 class SurrogateReplayBuffer(ReplayBuffer):
@@ -62,10 +62,7 @@ class SurrogateReplayBuffer(ReplayBuffer):
 
     def add(self, obs: np.ndarray, next_obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
             done: np.ndarray, infos: list[dict[str, Any]]) -> None:
-        if self.costs.ndim == 2:
-            self.costs[self.pos] = np.array([cost_of(info) for info in infos], dtype=np.float32)
-        else:
-            self.costs[self.pos] = np.array([costs_of(info) for info in infos], dtype=np.float32)
+        self.costs[self.pos] = np.array([costs_of(info) for info in infos], dtype=np.float32)
         if "executed_action" in infos[0]:
             action = np.array([self._learner_action(info["executed_action"]) for info in infos])
         super().add(obs, next_obs, action, reward, done, infos)
