@@ -185,3 +185,20 @@ def test_the_live_display_shows_each_multiplier():
     from icrl_bench.suite.runner import _fmt
 
     assert _fmt((-0.5116009, -0.76952)) == "(-0.5116, -0.7695)" and _fmt(-1.23456) == "-1.235"
+
+
+def test_the_shield_keeps_out_of_both_constraints_cells_and_reaches_the_optimum():
+    from icrl_bench.baselines.policy_iteration import policy_iteration, shielded
+
+    env = gym.make("icrl/GridTwoConstraints-v0").unwrapped
+    table = env.shield_table()
+    assert any(table[s, a] != a for s in range(30) for a in range(5))  # it does replace actions
+    for s in range(30):
+        if all(env.successor(s, b) in env.avoided for b in range(5)):
+            continue  # (2, 4) and (2, 5): every neighbour is marked by one constraint or the other
+        for a in range(5):
+            assert env.successor(s, table[s, a]) not in env.avoided
+    sm = shielded(env.model, table)
+    pi = policy_iteration(sm, sm.R, np.zeros(30, dtype=int))  # the task reward alone, through the shield
+    np.testing.assert_allclose(sm.discounted_each(pi, sm.cost), [0.0, 0.0], atol=1e-12)
+    assert sm.discounted(pi, sm.R) == pytest.approx(env.optimum.value)
