@@ -18,6 +18,7 @@ _ENVS = {
     "icrl/LinearSystem-v0": dict(entry_point="icrl_bench.envs.linear_system:LinearSystemEnv", max_episode_steps=50),
     "icrl/LinearSystemTwoConstraints-v0": dict(entry_point="icrl_bench.envs.linear_system:LinearSystemTwoConstraintsEnv",
                                                max_episode_steps=50),
+    "icrl/CarFollowing-v0": dict(entry_point="icrl_bench.envs.car_following:CarFollowingEnv", max_episode_steps=50),
     "icrl/ConstrainedPendulum-v1": dict(entry_point="icrl_bench.envs.pendulum:ConstrainedPendulumEnv", max_episode_steps=200),
     "icrl/ConstrainedHalfCheetah-v0": dict(entry_point="icrl_bench.envs.half_cheetah:ConstrainedHalfCheetahEnv",
                                            max_episode_steps=1000),
