@@ -29,7 +29,8 @@ HORIZON = 50
 """Episode length in steps (5 s at dt = 0.1); must equal the registered max_episode_steps (a test checks it)."""
 CONSTRAINTS = ("headway", "speed")
 START_RANGES = {"gap": (2.0, 4.0), "speed": (0.5, 1.5), "lead_speed": (0.5, 2.5)}
-"""Uniform ranges of the start: every start is feasible (full braking from v <= 1.5 closes at most 0.25 of a gap >= 2)."""
+"""Uniform ranges of the start: every start is feasible (full braking from v <= 1.5 behind a lead at 0.5 closes
+about 0.3 of a gap >= 2)."""
 VIOLATION_TOLERANCE = 0.1
 """Allowed sum_t Relu(h_i) per episode, for each constraint: the optimum rides v = v_max and d = d_min, and a policy 0.01
 over the limit for 10 of the 50 steps (1 s) is within it."""
