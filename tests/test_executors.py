@@ -382,7 +382,8 @@ def test_sigterm_interrupts_at_once_says_so_and_the_rerun_resumes(tmp_path: Path
     assert "interrupted by SIGTERM: " in err and "run the same command again to resume" in err and "Traceback" not in err
     states = {run.path.name: run.state() for run in store.runs("term")}
     assert "interrupted" in states.values() and not {"running", "stale"} & set(states.values()), states
-    assert f"interrupted {list(states.values()).count('interrupted')}, not started {6 - len(states)}" in err
+    started = [state for state in states.values() if state != "new"]  # "new": a folder with only its lock, not begun
+    assert f"interrupted {started.count('interrupted')}, not started {6 - len(started)}" in err
     rerun = subprocess.run(_command(preset, results, "--quiet"), env=_env(), capture_output=True, text=True, timeout=60)
     assert rerun.returncode == 0, rerun.stderr
     reference = ResultsStore(tmp_path / "reference")
