@@ -94,14 +94,15 @@ def test_the_qp_is_the_env_and_an_upper_bound() -> None:
     for _ in range(car_following.HORIZON):  # track min(v_max, lead speed + gap beyond d_min) a little below the limits
         gap, speed, lead = env.state
         wanted = min(1.45, lead + (gap - 1.1))
-        _, reward, _, _, info = env.step(np.array([np.clip(5.0 * (wanted - speed), -2, 2)], dtype=np.float32))
+        _, reward, *_ = env.step(np.array([np.clip(5.0 * (wanted - speed), -2, 2)], dtype=np.float32))
         hand += reward
     assert hand < best
 
 
 def test_without_constraints_the_optimum_violates_both(optima: dict) -> None:
     violations = np.array([v for _, v in optima["none"]])
-    assert (violations > 1e-3).all(axis=0).any() and (violations[:, 0] > 1e-3).any() and (violations[:, 1] > 1e-3).any()
+    assert (violations[:, 0] > 1e-3).any()  # some starts run into the lead
+    assert (violations[:, 1] > 1e-3).all()  # every start breaks the speed limit (the driver wants 2 > 1.5)
 
 
 def test_each_constraint_alone_leaves_the_other_violated(optima: dict) -> None:
