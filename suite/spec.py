@@ -139,14 +139,19 @@ class Preset:
         return text
 
     def _produced(self, spec: RunSpec) -> tuple[int, int] | None:
-        """(experiment, algorithm entry) that produced `spec`: same env, env_kwargs, learner, budget and algorithm name."""
+        """(experiment, algorithm entry) that produced `spec`: same env, env_kwargs, learner, budget, algorithm name
+        and learner options, and of the entries whose parameter points `spec` has, the one that names the most
+        (`{lr = 1}` beside `{lr = 1, lam0 = -1}`: the run with lam0 = -1 is the second's, the first's has its default)."""
+        best, named = None, -1
         for i, exp in enumerate(self.experiments):
             same = exp["env"] == spec.env_id and exp.get("learner", "policy-iteration") == spec.learner \
-                and dict(exp.get("env_kwargs", {})) == dict(spec.env_kwargs)
+                and dict(exp.get("env_kwargs", {})) == dict(spec.env_kwargs) \
+                and Budget(**exp.get("budget", {})) == spec.budget
             for j, algo in enumerate(exp.get("algo", [])):
-                if same and algo["name"] == spec.algo and Budget(**exp.get("budget", {})) == spec.budget:
-                    return i, j
-        return None
+                n = _named(exp, algo, spec) if same and algo["name"] == spec.algo else -1
+                if n > named:
+                    best, named = (i, j), n
+        return best
 
     def locate(self, spec: RunSpec) -> str:
         """Where in the preset the algorithm entry that produced `spec` was written."""
@@ -202,6 +207,16 @@ class Preset:
         if problems:
             raise SpecError("\n".join(dict.fromkeys(problems)))
         return specs
+
+
+def _named(exp: Mapping[str, Any], algo: Mapping[str, Any], spec: RunSpec) -> int:
+    """How many of `spec`'s params `algo` (an entry of `exp`) names, if `spec` has its learner options and one of its
+    parameter points; else -1."""
+    if {**exp.get("learner_kwargs", {}), **algo.get("learner_kwargs", {})} != dict(spec.learner_kwargs):
+        return -1
+    points = _grid(algo.get("params", {}), algo.get("grid", {}))
+    return max((len(p) for p in points if all(k in spec.params and spec.params[k] == v for k, v in p.items())),
+               default=-1)
 
 
 def _listed(seeds: Sequence[int]) -> str:

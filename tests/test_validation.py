@@ -13,7 +13,8 @@ from conftest import TINY_PRESET, snapshot
 from icrl_bench.suite.checks import plan
 from icrl_bench.suite.cli import main
 from icrl_bench.suite.registry import ALGORITHMS
-from icrl_bench.suite.spec import load_preset
+from icrl_bench.suite.spec import Budget, load_preset, preset_names
+from icrl_bench.suite.spec import _grid as grid_points
 
 
 def _preset(tmp_path: Path, body: str, name: str = "mine") -> Path:
@@ -222,6 +223,24 @@ def test_smoke_marks_its_experiment_and_changes_no_run_id(tmp_path):
 def test_shipped_presets_pass_every_check():
     for name in ("tabular", "quick"):
         assert len(plan(load_preset(name)).specs) == len(load_preset(name).expand(resolve=ALGORITHMS.resolve))
+
+
+def test_each_run_is_located_at_the_entry_that_wrote_it():
+    """Two entries of one algorithm (the outer and the per-rollout Lagrangian) are told apart by their parameters."""
+    for name in preset_names():
+        preset = load_preset(name)
+        for i, exp in enumerate(preset.experiments):
+            for j, algo in enumerate(exp["algo"]):
+                for params in _points(algo):
+                    spec = next(s for s in preset.expand(resolve=ALGORITHMS.resolve) if s.algo == algo["name"]
+                                and s.env_id == exp["env"] and s.budget == Budget(**exp.get("budget", {}))
+                                and dict(s.env_kwargs) == exp.get("env_kwargs", {})
+                                and all(s.params.get(k, ...) == v for k, v in params.items()))
+                    assert preset.locate(spec) == preset.where(i, j), (name, algo["name"], params)
+
+
+def _points(algo: dict) -> list[dict]:
+    return grid_points(algo.get("params", {}), algo.get("grid", {}))
 
 
 # an env or a learner that does not fit: said before any training starts
