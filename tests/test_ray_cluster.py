@@ -141,7 +141,8 @@ def test_a_worker_node_dies_mid_benchmark(tmp_path: Path, cluster: tuple[list[st
     command = [*netns, *CLI, "run", str(preset), "--executor", "ray", "--ray-address", address, "--results", str(results)]
     bench = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        store, deadline, victim = ResultsStore(results), time.monotonic() + 180, None
+        # 600 s: about 4 s a run on an idle fast machine, but 12 s an iteration was measured on a slow one under load
+        store, deadline, victim = ResultsStore(results), time.monotonic() + 600, None
         while victim is None and bench.poll() is None and time.monotonic() < deadline:
             time.sleep(0.1)
             victim = _early_run_on_worker(store, raylet)
@@ -151,7 +152,7 @@ def test_a_worker_node_dies_mid_benchmark(tmp_path: Path, cluster: tuple[list[st
                         f"{bench.communicate(timeout=30)[0]}")
         finished_before = {run.path.name: run.records() for run in store.runs("cluster") if run.status()["status"] == "done"}
         os.kill(raylet.pid, signal.SIGKILL)
-        output, _ = bench.communicate(timeout=240)
+        output, _ = bench.communicate(timeout=600)
     finally:
         if bench.poll() is None:
             bench.kill()
