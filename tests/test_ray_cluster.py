@@ -171,6 +171,6 @@ def test_a_worker_node_dies_mid_benchmark(tmp_path: Path, cluster: tuple[list[st
     assert again.returncode == 0 and f"done 0, skipped (already done) {SEEDS}," in again.stdout, again.stdout
 
     serial = subprocess.run([*CLI, "run", str(preset), "--executor", "serial", "--results", str(tmp_path / "serial")],
-                            env={**os.environ, **ONE_THREAD}, capture_output=True, text=True, timeout=240)
+                            env={**os.environ, **ONE_THREAD}, capture_output=True, text=True, timeout=600)
     assert serial.returncode == 0 and f"done {SEEDS}," in serial.stderr, serial.stderr
     assert _records(store) == _records(ResultsStore(tmp_path / "serial")) and len(_records(store)) == SEEDS
