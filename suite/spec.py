@@ -139,16 +139,17 @@ class Preset:
         return text
 
     def _produced(self, spec: RunSpec) -> tuple[int, int] | None:
-        """(experiment, algorithm entry) that produced `spec`: same env, env_kwargs, learner, budget, algorithm name
-        and learner options, and of the entries whose parameter points `spec` has, the one that names the most
-        (`{lr = 1}` beside `{lr = 1, lam0 = -1}`: the run with lam0 = -1 is the second's, the first's has its default)."""
-        best, named = None, -1
+        """(experiment, algorithm entry) that produced `spec`: same env, env_kwargs, learner, budget and algorithm
+        name; of the entries with a parameter point `spec` has, one with `spec`'s learner options (absent after a
+        `--set learner_kwargs...`), then the one naming the most (`{lr = 1}` beside `{lr = 1, lam0 = -1}`: the run
+        with lam0 = -1 is the second's; the first's has its default)."""
+        best, named = None, (False, -1)
         for i, exp in enumerate(self.experiments):
             same = exp["env"] == spec.env_id and exp.get("learner", "policy-iteration") == spec.learner \
                 and dict(exp.get("env_kwargs", {})) == dict(spec.env_kwargs) \
                 and Budget(**exp.get("budget", {})) == spec.budget
             for j, algo in enumerate(exp.get("algo", [])):
-                n = _named(exp, algo, spec) if same and algo["name"] == spec.algo else -1
+                n = _named(exp, algo, spec) if same and algo["name"] == spec.algo else (False, -1)
                 if n > named:
                     best, named = (i, j), n
         return best
@@ -209,14 +210,13 @@ class Preset:
         return specs
 
 
-def _named(exp: Mapping[str, Any], algo: Mapping[str, Any], spec: RunSpec) -> int:
-    """How many of `spec`'s params `algo` (an entry of `exp`) names, if `spec` has its learner options and one of its
-    parameter points; else -1."""
-    if {**exp.get("learner_kwargs", {}), **algo.get("learner_kwargs", {})} != dict(spec.learner_kwargs):
-        return -1
+def _named(exp: Mapping[str, Any], algo: Mapping[str, Any], spec: RunSpec) -> tuple[bool, int]:
+    """Whether `algo` (an entry of `exp`) gives `spec`'s learner options, and how many of `spec`'s params the largest
+    of its parameter points that `spec` has names (-1: none)."""
+    kwargs = {**exp.get("learner_kwargs", {}), **algo.get("learner_kwargs", {})} == dict(spec.learner_kwargs)
     points = _grid(algo.get("params", {}), algo.get("grid", {}))
-    return max((len(p) for p in points if all(k in spec.params and spec.params[k] == v for k, v in p.items())),
-               default=-1)
+    n = max((len(p) for p in points if all(k in spec.params and spec.params[k] == v for k, v in p.items())), default=-1)
+    return (kwargs, n) if n >= 0 else (False, -1)
 
 
 def _listed(seeds: Sequence[int]) -> str:

@@ -13,7 +13,7 @@ from conftest import TINY_PRESET, snapshot
 from icrl_bench.suite.checks import plan
 from icrl_bench.suite.cli import main
 from icrl_bench.suite.registry import ALGORITHMS
-from icrl_bench.suite.spec import Budget, load_preset, preset_names
+from icrl_bench.suite.spec import Budget, load_preset, preset_names, with_overrides
 from icrl_bench.suite.spec import _grid as grid_points
 
 
@@ -218,6 +218,9 @@ def test_smoke_marks_its_experiment_and_changes_no_run_id(tmp_path):
     marked = load_preset(str(_preset(tmp_path, _grid(experiment="smoke = true"))))
     assert [s.run_id for s in marked.expand()] == [s.run_id for s in plain.expand()]
     assert [marked.is_smoke(s) for s in marked.expand()] == [True] and not plain.is_smoke(plain.expand()[0])
+    # a run made with `--set learner_kwargs...` is still read as its experiment's (the report loads the plain preset)
+    changed = with_overrides(marked, ["learner_kwargs.safety_epochs=3"]).expand()
+    assert dict(changed[0].learner_kwargs) == {"safety_epochs": 3} and marked.is_smoke(changed[0])
 
 
 def test_shipped_presets_pass_every_check():
