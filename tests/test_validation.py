@@ -232,10 +232,11 @@ def test_each_run_is_located_at_the_entry_that_wrote_it():
     """Two entries of one algorithm (the outer and the per-rollout Lagrangian) are told apart by their parameters."""
     for name in preset_names():
         preset = load_preset(name)
+        specs = preset.expand(resolve=ALGORITHMS.resolve)
         for i, exp in enumerate(preset.experiments):
             for j, algo in enumerate(exp["algo"]):
                 for params in _points(algo):
-                    spec = next(s for s in preset.expand(resolve=ALGORITHMS.resolve) if s.algo == algo["name"]
+                    spec = next(s for s in specs if s.algo == algo["name"]
                                 and s.env_id == exp["env"] and s.budget == Budget(**exp.get("budget", {}))
                                 and dict(s.env_kwargs) == exp.get("env_kwargs", {})
                                 and all(s.params.get(k, ...) == v for k, v in params.items()))
