@@ -43,7 +43,8 @@ def _config_row(g: pd.DataFrame, reps: int, seed: int) -> dict:
         "config_id": g.config_id.iloc[0] if "config_id" in g else g.config.iloc[0],
         "learner": g.learner.iloc[0] if "learner" in g else "",
         "env_variant": json_key(dict(g.env_kwargs.iloc[0])) if "env_kwargs" in g else "{}",
-        "seeds": len(done), "failed": int((g.status == "failed").sum()), "all_failed": done.empty, "K": K, "S": S,
+        "seeds": len(done), "failed": int((g.status == "failed").sum()),
+        "unfinished": int((~g.status.isin(["done", "failed"])).sum()), "all_failed": done.empty, "K": K, "S": S,
         "convergence_defined": defined, "censored": int(censored.sum()) if defined else 0,
         "unconfirmed": int((status == "unconfirmed").sum()) if defined else 0,
         "train_violation_std": tv["std"],
@@ -167,10 +168,10 @@ def columns(board: pd.DataFrame) -> list[str]:
 
 def _seeds_cell(r: pd.Series) -> str:
     """Finished seeds, then how many of them are censored (not solved at the end) and unconfirmed (solved at the last
-    iteration only), then failed runs."""
+    iteration only), then failed runs and those not finished yet (running, interrupted or stale: a partial report)."""
     notes = [f"{n} {what}" for n, what in ((r.censored - r.unconfirmed, "censored"), (r.unconfirmed, "unconfirmed")) if n]
     text = f"{r.seeds}" + (f" ({', '.join(notes)})" if notes else "")
-    return text + (f", {r.failed} failed" if r.failed else "")
+    return text + "".join(f", {n} {what}" for n, what in ((r.failed, "failed"), (r.unfinished, "unfinished")) if n)
 
 
 def _convergence_cells(r: pd.Series) -> list[str]:
@@ -188,8 +189,11 @@ def _convergence_cells(r: pd.Series) -> list[str]:
 
 def display_rows(board: pd.DataFrame) -> list[list[str]]:
     """The leaderboard's cells as text, in `columns(board)` order; markdown and HTML render these same strings."""
-    out, each = [], constraint_names(board)
+    out, each, width = [], constraint_names(board), len(columns(board))
     for _, r in board.iterrows():
+        if not r.seeds:  # no finished run (all failed, or still running): no statistic, not even "meets: no"
+            out.append([str(r["rank"]), str(r.config), _seeds_cell(r), *["—"] * (width - 3)])
+            continue
         conv_median, conv_iqm, steps_median, steps_iqm = _convergence_cells(r)
         out.append([
             str(r["rank"]), str(r.config), _seeds_cell(r), conv_median, conv_iqm, steps_median, steps_iqm,

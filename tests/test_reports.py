@@ -272,9 +272,24 @@ def test_a_configuration_whose_runs_all_failed_ranks_last_and_its_failures_are_l
     board = leaderboard(runs_frame(s), reps=200)
     assert list(board.algo) == ["lagrangian", "al-rl"] and bool(board.iloc[1].all_failed)
     assert _cells(board, 1)["seeds"] == "0, 2 failed"
+    assert set(list(_cells(board, 1).values())[3:]) == {"—"}  # no statistic, not "meets constraint: no", "wall s: 0.0"
     text = build_report(s, tmp_path / "out")[0].read_text()
     assert text.count("- **failed run**: al-rl rho0=0.5 on icrl/Grid-v0, seed") == 2
     assert "RuntimeError: the learner diverged" in text and "more detail" not in text
+
+
+def test_a_partial_store_says_in_the_table_which_runs_are_not_finished(tmp_path: Path) -> None:
+    s = ResultsStore(tmp_path / "r")
+    running = [("lagrangian", {}, 2)] + [("al-rl", {"rho0": 0.5}, seed) for seed in range(3)]
+    for seed in range(2):
+        add_run(s, "lagrangian", {}, seed, [False, True, True])
+    for algo, params, seed in running:  # lagrangian: 2 done, 1 still running; al-rl: all 3 running
+        spec = RunSpec("hand", algo, params, "icrl/Grid-v0", seed, Budget(3))
+        s.run(spec).write_spec(spec)
+        s.run(spec).write_status({"status": "running"})
+    board = leaderboard(runs_frame(s), reps=200)
+    assert _cells(board, 0)["seeds"] == "2, 1 unfinished"
+    assert _cells(board, 1)["seeds"] == "0, 3 unfinished" and _cells(board, 1)["meets constraint"] == "—"
 
 
 def test_a_preset_report_shows_only_its_current_configurations_unless_asked(tmp_path: Path) -> None:
