@@ -256,10 +256,15 @@ def test_an_env_without_a_target_has_undefined_convergence_and_leaves_the_aggreg
     assert "| al-rl rho0=0.5 | 1 | 0.50" not in text  # no 0.5 "tie" from runs that cannot converge
 
 
-def _failed_run(store: ResultsStore, spec: RunSpec, error: str) -> None:
+def _unfinished_run(store: ResultsStore, spec: RunSpec, status: dict) -> None:
+    """`spec` in the store with no records: only its spec and `status` (a failed or a still running run)."""
     run = store.run(spec)
     run.write_spec(spec)
-    run.write_status({"status": "failed", "error": error, "traceback": "Traceback ...", "wall_s": 0.1})
+    run.write_status(status)
+
+
+def _failed_run(store: ResultsStore, spec: RunSpec, error: str) -> None:
+    _unfinished_run(store, spec, {"status": "failed", "error": error, "traceback": "Traceback ...", "wall_s": 0.1})
 
 
 def test_a_configuration_whose_runs_all_failed_ranks_last_and_its_failures_are_listed(tmp_path: Path) -> None:
@@ -284,9 +289,7 @@ def test_a_partial_store_says_in_the_table_which_runs_are_not_finished(tmp_path:
     for seed in range(2):
         add_run(s, "lagrangian", {}, seed, [False, True, True])
     for algo, params, seed in running:  # lagrangian: 2 done, 1 still running; al-rl: all 3 running
-        spec = RunSpec("hand", algo, params, "icrl/Grid-v0", seed, Budget(3))
-        s.run(spec).write_spec(spec)
-        s.run(spec).write_status({"status": "running"})
+        _unfinished_run(s, RunSpec("hand", algo, params, "icrl/Grid-v0", seed, Budget(3)), {"status": "running"})
     board = leaderboard(runs_frame(s), reps=200)
     assert _cells(board, 0)["seeds"] == "2, 1 unfinished"
     assert _cells(board, 1)["seeds"] == "0, 3 unfinished" and _cells(board, 1)["meets constraint"] == "—"
