@@ -1,39 +1,28 @@
-"""Seeded rliable statistics: point estimates and 95 % stratified-bootstrap intervals over seeds and envs.
+"""Seeded 95 % stratified-bootstrap intervals over seeds and envs: rliable's, computed on every resample at once.
 
-rliable 1.2.0 draws its bootstrap indices from NumPy's *global* generator (`np.random.choice` in
-`StratifiedBootstrap.update_indices`), so its `random_state` argument does not make intervals reproducible.
-Every call here therefore seeds the global generator for its own duration and restores it afterwards.
+rliable 1.2.0's `get_interval_estimates` (arch's percentile `conf_int`) calls the statistic once per resample in a
+Python loop and draws each resample's indices with `np.random.choice` from NumPy's *global* generator. Here the same
+indices come from a private `RandomState(seed)` (the stream the global generator gives after `np.random.seed(seed)`),
+all resamples in one array, and each statistic is evaluated on the whole (resamples x runs) array; the percentiles are
+arch's. Point estimates and intervals equal rliable's seeded ones to the bit (tests/test_bootstrap.py compares them),
+in milliseconds instead of seconds, without importing rliable (arch and statsmodels: seconds) and without touching the
+global generator.
 """
 
 from __future__ import annotations
 
 import math
-import warnings
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
-from rliable import library as rly
-from rliable import metrics
 
 SEED = 0
 REPS = 1000
 POI_REPS = 500  # rliable's probability of improvement runs a Mann-Whitney U test per resample
 Interval = tuple[float, float]
-
-
-@contextmanager
-def seeded(seed: int = SEED) -> Iterator[None]:
-    """Seed NumPy's global generator (the one rliable uses) and restore its previous state on exit."""
-    state = np.random.get_state()
-    np.random.seed(seed)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", FutureWarning)  # arch's notice about RandomState
-            warnings.simplefilter("ignore", RuntimeWarning)  # degenerate resamples (all-equal scores)
-            yield
-    finally:
-        np.random.set_state(state)
+_ALPHA = (1.0 - 0.95) / 2
+PERCENTILES = [100 * _ALPHA, 100 * (1.0 - _ALPHA)]
+"""arch's two-sided percentile interval for rliable's default size 0.95, computed as arch computes it."""
 
 
 def _constant(arrays: Sequence[np.ndarray]) -> bool:
@@ -41,20 +30,42 @@ def _constant(arrays: Sequence[np.ndarray]) -> bool:
     return all(a.size == 0 or np.all(a == a.flat[0]) for a in arrays)
 
 
-def _median(x: np.ndarray) -> float:
+def _median(x: np.ndarray) -> np.ndarray:
     # Not rliable's `aggregate_median`: that is the median over tasks of per-task means, a mean for one task.
-    return float(np.median(x))
+    return np.median(x, axis=-1)
 
 
-def _iqm(x: np.ndarray) -> float:
-    return float(metrics.aggregate_iqm(x.reshape(-1, 1)))
+def _iqm(x: np.ndarray) -> np.ndarray:
+    """The 25 % trimmed mean over the last axis: rliable's `aggregate_iqm` (scipy's `trim_mean`, same partition)."""
+    n = x.shape[-1]
+    low = int(0.25 * n)
+    return np.partition(x, (low, n - low - 1), axis=-1)[..., low:n - low].mean(axis=-1)
 
 
-def _mean(x: np.ndarray) -> float:
-    return float(metrics.aggregate_mean(x.reshape(-1, 1)))
+def _mean(x: np.ndarray) -> np.ndarray:
+    return np.mean(x, axis=-1)
 
 
-STATISTICS: dict[str, Callable[[np.ndarray], float]] = {"median": _median, "iqm": _iqm, "mean": _mean}
+STATISTICS: dict[str, Callable[[np.ndarray], np.ndarray]] = {"median": _median, "iqm": _iqm, "mean": _mean}
+"""Each statistic over the last axis (runs), so that one call evaluates it on every resample."""
+
+
+def _percentiles(values: np.ndarray) -> np.ndarray:
+    """(2, k) lower and upper ends of each column of (reps, k) bootstrap values, as arch's percentile method."""
+    return np.percentile(values, PERCENTILES, axis=0)
+
+
+def _independent(arrays: Sequence[np.ndarray], reps: int, seed: int) -> list[np.ndarray]:
+    """Each 1-d array resampled `reps` times, (reps, n) each, with rliable's `StratifiedIndependentBootstrap` indices:
+    per resample, the arrays in order, each drawn `choice(len(a), len(a))`. Arrays of one length share one draw (the
+    same stream); others take one draw per resample and array (cheap: only the statistics are costly)."""
+    rng = np.random.RandomState(seed)
+    sizes = [len(a) for a in arrays]
+    if len(set(sizes)) == 1:
+        idx = rng.randint(0, sizes[0], size=(reps, len(arrays), sizes[0]))
+        return [a[idx[:, i]] for i, a in enumerate(arrays)]
+    draws = [[rng.randint(0, n, size=n) for n in sizes] for _ in range(reps)]
+    return [a[np.array([d[i] for d in draws])] for i, a in enumerate(arrays)]
 
 
 def seed_statistics(columns: Mapping[str, Sequence[float]], stats: Mapping[str, Sequence[str]],
@@ -65,9 +76,9 @@ def seed_statistics(columns: Mapping[str, Sequence[float]], stats: Mapping[str, 
     :param stats: name -> statistics to compute on it ("median", "iqm", "mean")
     :return: "<column>_<stat>" -> (point, (low, high)); NaN where the column is empty or skipped
 
-    The columns are stacked into one (num_seeds x num_columns) matrix and bootstrapped in a single rliable
-    call: its stratified bootstrap resamples the seeds of every column independently, which is what the
-    marginal interval of each column's statistic needs, at the cost of one resampling loop instead of several.
+    The columns are stacked into one (num_seeds x num_columns) matrix and resampled as rliable's `StratifiedBootstrap`
+    does (each column's seeds independently, the indices of a resample drawn as one (num_seeds x num_columns) array),
+    which is what the marginal interval of each column's statistic needs.
     """
     nan = (math.nan, (math.nan, math.nan))
     out = {f"{c}_{s}": nan for c in columns for s in stats.get(c, ())}
@@ -78,14 +89,16 @@ def seed_statistics(columns: Mapping[str, Sequence[float]], stats: Mapping[str, 
     plan = [(j, c, s) for j, c in enumerate(usable) for s in stats[c]]
 
     def func(scores: np.ndarray) -> np.ndarray:
-        return np.array([STATISTICS[s](scores[:, j]) for j, _, s in plan])
+        """(..., num_seeds, num_columns) -> (..., len(plan)): every planned statistic of every column."""
+        return np.stack([STATISTICS[s](scores[..., j]) for j, _, s in plan], axis=-1)
 
+    points = func(matrix[None])[0]
     if matrix.shape[0] == 1 or _constant(list(matrix.T)):  # one seed or no spread: nothing to resample
-        points = func(matrix)
         return {**out, **{f"{c}_{s}": (float(p), (float(p), float(p))) for (_, c, s), p in zip(plan, points, strict=True)}}
-    with seeded(seed):
-        points, intervals = rly.get_interval_estimates({"x": matrix}, func, reps=reps)
-    return {**out, **{f"{c}_{s}": (float(points["x"][i]), (float(intervals["x"][0, i]), float(intervals["x"][1, i])))
+    n, k = matrix.shape
+    idx = np.random.RandomState(seed).randint(0, n, size=(reps, n, k))
+    intervals = _percentiles(func(matrix[idx, np.arange(k)]))
+    return {**out, **{f"{c}_{s}": (float(points[i]), (float(intervals[0, i]), float(intervals[1, i])))
                       for i, (_, c, s) in enumerate(plan)}}
 
 
@@ -94,23 +107,30 @@ def aggregate_iqm(per_task: Sequence[Sequence[float]], reps: int = REPS, seed: i
 
     :param per_task: one array of run scores per task (the tasks may hold different numbers of runs)
 
-    Each task's runs are resampled independently (rliable's `StratifiedIndependentBootstrap`, used by
-    `get_interval_estimates` for a list of arrays); the IQM is taken over all runs pooled, as rliable's
+    Each task's runs are resampled independently (rliable's `StratifiedIndependentBootstrap`, which
+    `get_interval_estimates` uses for a list of arrays); the IQM is taken over all runs pooled, as rliable's
     `aggregate_iqm` does on a (num_runs x num_tasks) matrix.
     """
     arrays = [np.asarray(t, dtype=float) for t in per_task if len(t)]
     if not arrays:
         return math.nan, (math.nan, math.nan)
-
-    def func(*tasks: np.ndarray) -> np.ndarray:
-        return np.array([_iqm(np.concatenate(tasks))])
-
+    point = float(_iqm(np.concatenate(arrays)))
     if _constant(arrays):
-        p = float(func(*arrays)[0])
-        return p, (p, p)
-    with seeded(seed):
-        points, intervals = rly.get_interval_estimates({"x": arrays}, func, reps=reps)
-    return float(points["x"][0]), (float(intervals["x"][0, 0]), float(intervals["x"][1, 0]))
+        return point, (point, point)
+    values = _iqm(np.concatenate(_independent(arrays, reps, seed), axis=1))
+    lo, hi = _percentiles(values[:, None])[:, 0]
+    return point, (float(lo), float(hi))
+
+
+def _improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """P(X > Y) of each resample, (reps, n_x) against (reps, n_y): the Mann-Whitney U of X / (n_x n_y), ties half.
+
+    rliable's `probability_of_improvement` for one task (0.5 for equal arrays, which this gives too); U is a count of
+    halves, exact in floating point, so it equals scipy's rank-sum U to the bit.
+    """
+    greater = (x[..., :, None] > y[..., None, :]).sum(axis=(-2, -1))
+    ties = (x[..., :, None] == y[..., None, :]).sum(axis=(-2, -1))
+    return (greater + 0.5 * ties) / (x.shape[-1] * y.shape[-1])
 
 
 def probability_of_improvement(pairs: Mapping[str, Sequence[tuple[Sequence[float], Sequence[float]]]],
@@ -120,25 +140,25 @@ def probability_of_improvement(pairs: Mapping[str, Sequence[tuple[Sequence[float
     :param pairs: metric name -> per task, (scores of X, scores of Y) over its runs; higher is better
     :return: metric name -> (point, (low, high))
 
-    All metrics go through one rliable call (each array is resampled independently, which the marginal
-    interval of each metric's probability needs).
+    All metrics' arrays are resampled together, each independently, in the order rliable draws them for one call
+    (which the marginal interval of each metric's probability needs).
     """
-    plan = [(m, len(x)) for m, tasks in pairs.items() for x, y in tasks if len(x) and len(y)]
+    plan = [m for m, tasks in pairs.items() for x, y in tasks if len(x) and len(y)]
     arrays = [np.asarray(a, dtype=float) for tasks in pairs.values() for x, y in tasks if len(x) and len(y) for a in (x, y)]
-    names = list(dict.fromkeys(m for m, _ in plan))
+    names = list(dict.fromkeys(plan))
     out = {m: (math.nan, (math.nan, math.nan)) for m in pairs}
     if not arrays:
         return out
 
-    def func(*xy: np.ndarray) -> np.ndarray:
-        per_metric: dict[str, list[float]] = {m: [] for m in names}
-        for i, (m, _) in enumerate(plan):
-            per_metric[m].append(metrics.probability_of_improvement(xy[2 * i].reshape(-1, 1), xy[2 * i + 1].reshape(-1, 1)))
-        return np.array([np.mean(per_metric[m]) for m in names])
+    def func(xy: Sequence[np.ndarray]) -> np.ndarray:
+        """(..., len(names)): each metric's probability, the mean over its tasks."""
+        per_task = [_improvement(xy[2 * i], xy[2 * i + 1]) for i in range(len(plan))]
+        return np.stack([np.mean(np.stack([p for p, m in zip(per_task, plan, strict=True) if m == name], axis=-1), axis=-1)
+                         for name in names], axis=-1)
 
+    points = func([a[None] for a in arrays])[0]
     if _constant(arrays):
-        return {**out, **{m: (float(p), (float(p), float(p))) for m, p in zip(names, func(*arrays), strict=True)}}
-    with seeded(seed):
-        points, intervals = rly.get_interval_estimates({"x": arrays}, func, reps=reps)
-    return {**out, **{m: (float(points["x"][i]), (float(intervals["x"][0, i]), float(intervals["x"][1, i])))
+        return {**out, **{m: (float(p), (float(p), float(p))) for m, p in zip(names, points, strict=True)}}
+    intervals = _percentiles(func(_independent(arrays, reps, seed)))
+    return {**out, **{m: (float(points[i]), (float(intervals[0, i]), float(intervals[1, i])))
                       for i, m in enumerate(names)}}
