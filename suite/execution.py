@@ -29,20 +29,41 @@ def _now() -> str:
 
 @dataclass
 class _Rows:
-    """Records and curve rows of a run; rows from before a resume point are kept, later ones replaced."""
+    """A run's records and curve rows, kept in its two logs: the attempt's first record rewrites each log once (rows from
+    before its resume point kept, later ones dropped), every later record only appends, so cost is linear in K."""
 
+    run: RunDir
     records: list[IterationRecord]
     old_curve: list[dict[str, Any]]
     new_curve: list[dict[str, Any]] = field(default_factory=list)
     first_k: int | None = None
+    unwritten: int = 0  # how many of the last rows of `new_curve` came after the last record
+    rewritten: bool = False  # whether this attempt rewrote the logs yet (which also drops a torn tail of the last one)
 
     def seen(self, k: int) -> None:
         if self.first_k is None:
             self.first_k = k
 
-    def curve(self) -> list[dict[str, Any]]:
-        first = self.first_k if self.first_k is not None else float("inf")
-        return [r for r in self.old_curve if r.get("k", -1) < first] + self.new_curve
+    def log_curve(self, row: dict[str, Any]) -> None:
+        self.seen(row.get("k", 0))
+        self.new_curve.append(row)
+        self.unwritten += 1
+
+    def add(self, record: IterationRecord) -> None:
+        """Write `record` (and the curve rows logged before it) to the run's logs."""
+        self.seen(record.k)
+        fresh = self.new_curve[len(self.new_curve) - self.unwritten:]
+        if self.rewritten and self.records[-1].k == record.k - 1:
+            self.records.append(record)
+            self.run.append_curve(fresh)
+            self.run.append_records([record])
+        else:  # the attempt's first record, or one that repeats an iteration: rewrite both logs once
+            first = self.first_k if self.first_k is not None else record.k
+            self.records = [r for r in self.records if r.k < record.k] + [record]
+            self.run.write_curve([r for r in self.old_curve if r.get("k", -1) < first] + self.new_curve)
+            self.run.write_records(self.records)
+            self.rewritten = True
+        self.unwritten = 0
 
 
 class Terminated(KeyboardInterrupt):
@@ -105,21 +126,17 @@ def execute(
 def _execute_locked(spec: RunSpec, run: RunDir, previous: dict[str, Any], progress: Callable[[dict[str, Any]], None],
                     timeout: float | None, should_stop: Callable[[], bool], learner_logs: tuple[str, ...]) -> str:
     run.write_spec(spec)
-    rows = _Rows(records=run.records(), old_curve=run.curve())
+    rows = _Rows(run, records=run.records(), old_curve=run.curve())
     status: dict[str, Any] = {"status": "running", "started": _now(), "attempts": previous.get("attempts", 0) + 1,
                               "provenance": provenance(), "wall_s": previous.get("wall_s", 0.0), "pid": os.getpid()}
     run.write_status(status)
     t0 = time.perf_counter()
 
-    def log_curve(row: dict[str, Any]) -> None:
-        rows.seen(row.get("k", 0))
-        rows.new_curve.append(row)
-
     try:
         with _deadline(timeout):
             algorithm = ALGORITHMS.make(spec.algo, **spec.params)
             log_dir = run.path / "learner-logs" / f"attempt-{status['attempts']}" if learner_logs else None
-            ctx = RunContext(spec=spec, checkpoint_dir=run.checkpoint_dir, log_curve=log_curve, progress=progress,
+            ctx = RunContext(spec=spec, checkpoint_dir=run.checkpoint_dir, log_curve=rows.log_curve, progress=progress,
                              should_stop=should_stop, save_artifact=run.write_artifact, learner_logs=learner_logs,
                              log_dir=log_dir)
             iterations = algorithm.run(ctx)
@@ -128,10 +145,7 @@ def _execute_locked(spec: RunSpec, run: RunDir, previous: dict[str, Any], progre
                     bad = record.non_finite()
                     if bad:
                         raise FloatingPointError(f"non-finite values {bad} in iteration {record.k}")
-                    rows.seen(record.k)
-                    rows.records = [r for r in rows.records if r.k < record.k] + [record]
-                    run.write_curve(rows.curve())
-                    run.write_records(rows.records)
+                    rows.add(record)
             finally:
                 close = getattr(iterations, "close", None)
                 if close is not None:

@@ -10,6 +10,8 @@ _KINDS: dict[str, type | tuple[type, ...]] = {"int": int, "float": (int, float),
 _KIND_NAMES = {int: "an integer", (int, float): "a number", bool: "true or false", list: "a list of numbers"}
 PER_CONSTRAINT = ("lams", "eval_violations", "eval_discounted_violations", "train_violations")
 """The per-constraint fields: empty (and left out of the JSON row) for an env with one constraint."""
+OPTIONAL = ("optimum", "dual", "dual_gap", "target_return", "target_tolerance", "projected_steps")
+"""The fields that may be undefined (NaN in memory, null in the store's JSON): an oracle's, a target's, a layer's."""
 
 
 @dataclass(frozen=True)
@@ -65,7 +67,8 @@ class IterationRecord:
 
     @classmethod
     def from_dict(cls, row: dict[str, Any]) -> IterationRecord:
-        """A record from its JSON row; a missing or unknown field, or a value of the wrong type, is a ValueError."""
+        """A record from its JSON row; a missing or unknown field, a value of the wrong type, or a measured value that is
+        not finite, is a ValueError. An optional field may be null (or NaN, as records before strict JSON wrote it)."""
         if not isinstance(row, dict):
             raise ValueError(f"a record must be a JSON object, got {row!r}")
         known = {f.name: f for f in fields(cls)}
@@ -75,17 +78,22 @@ class IterationRecord:
             raise ValueError(f"fields {', '.join(missing)} missing (an older record schema, or edited by hand)")
         if extra:
             raise ValueError(f"unknown fields {', '.join(extra)} (a newer record schema, or edited by hand)")
+        row = {k: math.nan if v is None and k in OPTIONAL else v for k, v in row.items()}
         for name, value in row.items():
             kind = _KINDS[known[name].type]
             if isinstance(value, bool) != (kind is bool) or not isinstance(value, kind) or (
                     kind is list and not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
                 raise ValueError(f"field `{name}` = {value!r} is not {_KIND_NAMES[kind]}")
-        return cls(**{k: float(v) if known[k].type == "float" else tuple(map(float, v)) if isinstance(v, list) else v
-                      for k, v in row.items()})
+        record = cls(**{k: float(v) if known[k].type == "float" else tuple(map(float, v)) if isinstance(v, list) else v
+                        for k, v in row.items()})
+        if bad := record.non_finite():
+            raise ValueError(f"fields {', '.join(bad)} are not finite (a measured value must be a number)")
+        if inf := [name for name in OPTIONAL if math.isinf(getattr(record, name))]:
+            raise ValueError(f"fields {', '.join(inf)} are infinite (an undefined value is null)")
+        return record
 
     def non_finite(self) -> list[str]:
         """Names of the measured fields that are NaN or infinite (the optional oracle and target fields excepted)."""
-        optional = {"optimum", "dual", "dual_gap", "target_return", "target_tolerance", "projected_steps"}
-        values = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in optional}
+        values = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in OPTIONAL}
         return [name for name, v in values.items()
                 if not all(map(math.isfinite, v if isinstance(v, tuple) else [v] if isinstance(v, float) else []))]

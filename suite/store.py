@@ -1,14 +1,19 @@
 """The results store: one folder per run, keyed by its spec hash, every file written atomically.
 
     <root>/<benchmark>/<run_id>/spec.json          the RunSpec
-                               iterations.jsonl    one IterationRecord per line
-                               curve.jsonl         learning-curve rows (deep learners)
+                               iterations.jsonl    one IterationRecord per line, appended as each iteration ends
+                               curve.jsonl         learning-curve rows (deep learners), appended likewise
                                status.json         running | done | failed, error, provenance, times
                                rollout.jsonl       the final policy's first eval episode (deep learners)
                                checkpoint/         the algorithm's resumable state
 
 status.json carries the store's `schema` number (a run without one predates it and reads as schema 1). A run whose
-files do not parse, do not match their schema or their folder's hash is unreadable: reported, never reported on.
+files do not parse, do not match their schema or their folder's hash is unreadable: reported, never reported on; so is
+a folder whose spec.json is gone while its status or records remain.
+
+The two logs are strict JSON lines (an undefined number is `null`, never `NaN`), appended and fsynced one iteration at a
+time, so a run's cost stays linear in its iterations; a kill mid-append leaves at most a torn last line (no newline),
+which reading drops, as a database drops the torn tail of its log, and the next attempt rewrites once before appending.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import errno
 import fcntl
 import glob
 import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
@@ -82,8 +88,35 @@ def atomic_write(path: Path, text: str) -> None:
         raise
 
 
+def _strict(value: Any) -> Any:
+    """`value` with every non-finite float replaced by None, so that it encodes as strict JSON (null, not NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_strict(v) for v in value]
+    return value
+
+
 def _jsonl(rows: list[dict[str, Any]]) -> str:
-    return "".join(json.dumps(r, allow_nan=True) + "\n" for r in rows)
+    return "".join(json.dumps(_strict(r), allow_nan=False) + "\n" for r in rows)
+
+
+def _nan_for_null(row: dict[str, Any]) -> dict[str, Any]:
+    """A curve row as the learner logged it: the log's null is the encoding of an undefined number (NaN)."""
+    return {k: math.nan if v is None else v for k, v in row.items()}
+
+
+def append_lines(path: Path, text: str) -> None:
+    """Append `text` (whole lines) to `path` and fsync: a crash can tear only the last line, which reading drops."""
+    try:
+        with os.fdopen(os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644), "a") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as exc:
+        raise write_failure(path, exc) from exc
 
 
 def _read_json(path: Path) -> Any:
@@ -97,13 +130,15 @@ def _read_json(path: Path) -> Any:
 
 
 def _read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """The rows of a JSON-lines file ([] if there is none); a line that does not parse raises CorruptRun."""
+    """The rows of a JSON-lines file ([] if there is none); a line that does not parse raises CorruptRun, but for a
+    torn last line (no newline after it: a kill during an append), which is dropped."""
     if not path.exists():
         return []
     try:
-        lines = path.read_text().splitlines()
+        text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise CorruptRun(f"{path.name}: cannot be read: {exc}") from exc
+    lines = text.split("\n")[:-1]  # the part after the last newline is empty, or a torn line
     rows = []
     for n, line in enumerate(lines, 1):
         if not line:
@@ -118,6 +153,21 @@ def _read_jsonl(path: Path) -> list[dict[str, Any]]:
     return rows
 
 
+def _torn_line(path: Path) -> int | None:
+    """The number of a log's torn last line (the file does not end with a newline), or None."""
+    try:
+        with open(path, "rb") as f:
+            if f.seek(0, os.SEEK_END) == 0:
+                return None
+            f.seek(-1, os.SEEK_END)
+            if f.read(1) == b"\n":
+                return None
+            f.seek(0)
+            return f.read().count(b"\n") + 1
+    except FileNotFoundError:
+        return None
+
+
 class RunDir:
     """One run's folder in the store."""
 
@@ -129,6 +179,8 @@ class RunDir:
         return self.path / "checkpoint"
 
     def spec(self) -> RunSpec:
+        if orphaned := self._orphaned():
+            raise CorruptRun(orphaned)
         data = _read_json(self.path / "spec.json")
         try:
             return RunSpec.from_dict(data)
@@ -138,7 +190,19 @@ class RunDir:
     def write_spec(self, spec: RunSpec) -> None:
         atomic_write(self.path / "spec.json", json.dumps(spec.to_dict(), indent=2, sort_keys=True))
 
+    def _orphaned(self) -> str | None:
+        """Why a folder without spec.json that still holds the run's other files is unreadable (None if it holds none:
+        a run not started yet). The store writes spec.json first, so only a deletion or a move gets here."""
+        if (self.path / "spec.json").exists():
+            return None
+        left = [name for name in _OWN_FILES if (self.path / name).exists()]
+        return (f"spec.json is missing (deleted or moved?) but the folder holds {', '.join(left)}: without its spec the "
+                f"run is no configuration's, and never counts as done") if left else None
+
     def status(self) -> dict[str, Any]:
+        """status.json ({"status": "new"} before the run starts); CorruptRun when it does not check, or the spec is gone."""
+        if orphaned := self._orphaned():
+            raise CorruptRun(orphaned)
         p = self.path / "status.json"
         status = _read_json(p) if p.exists() else {"status": "new"}
         if not isinstance(status, dict) or status.get("status") not in _STATUSES:
@@ -184,7 +248,11 @@ class RunDir:
         return records
 
     def write_records(self, records: list[IterationRecord]) -> None:
+        """Replace the whole log (once per attempt, where a resume drops records); `append_records` after that."""
         atomic_write(self.path / "iterations.jsonl", _jsonl([r.to_dict() for r in records]))
+
+    def append_records(self, records: list[IterationRecord]) -> None:
+        append_lines(self.path / "iterations.jsonl", _jsonl([r.to_dict() for r in records]))
 
     def write_artifact(self, name: str, text: str) -> None:
         """A file an algorithm keeps beside its records (a plain name in the run's folder, written atomically)."""
@@ -194,15 +262,19 @@ class RunDir:
         atomic_write(self.path / name, text)
 
     def curve(self) -> list[dict[str, Any]]:
-        return _read_jsonl(self.path / "curve.jsonl")
+        return [_nan_for_null(row) for row in _read_jsonl(self.path / "curve.jsonl")]
 
     def write_curve(self, rows: list[dict[str, Any]]) -> None:
         atomic_write(self.path / "curve.jsonl", _jsonl(rows))
 
+    def append_curve(self, rows: list[dict[str, Any]]) -> None:
+        if rows:
+            append_lines(self.path / "curve.jsonl", _jsonl(rows))
+
     def problem(self) -> str | None:
         """Why this run cannot be read or reported (each file parsed and checked against the schema), or None."""
-        if not (self.path / "spec.json").exists():  # not started yet (at most its lock file is there)
-            return None
+        if not (self.path / "spec.json").exists():  # not started yet (at most its lock file is there), or orphaned
+            return self._orphaned()
         try:
             spec, status, records = self.spec(), self.status(), self.records()
             self.curve()
@@ -212,6 +284,11 @@ class RunDir:
         if spec.run_id != self.path.name:
             return (f"spec.json: its spec hashes to {spec.run_id}, not to its folder name {self.path.name} "
                     f"(edited by hand, or moved)")
+        if status["status"] == "done":  # a finished run's logs end whole: a torn line there is damage, not a kill
+            for name in ("iterations.jsonl", "curve.jsonl"):
+                if (n := _torn_line(self.path / name)) is not None:
+                    return (f"{name} line {n}: torn (the file ends inside it) but status.json says `done`: truncated or "
+                            f"edited by hand")
         for n, record in enumerate(records):
             if record.k != n:
                 return f"iterations.jsonl line {n + 1}: k = {record.k}, expected {n} (iterations 0, 1, ... in order)"
@@ -250,10 +327,12 @@ class ResultsStore:
         return RunDir(self.root / spec.benchmark / spec.run_id)
 
     def folders(self, benchmark: str | None = None) -> Iterator[RunDir]:
-        """Every run folder that holds a spec, readable or not (cheap: nothing in it is read)."""
-        pattern = f"{glob.escape(benchmark)}/*/spec.json" if benchmark else "*/*/spec.json"
-        for spec_file in sorted(self.root.glob(pattern)):
-            yield RunDir(spec_file.parent)
+        """Every run folder that holds any of the store's own files, readable or not (cheap: nothing in it is read);
+        a folder that holds only its lock is a run not started yet, and left out."""
+        pattern = f"{glob.escape(benchmark)}/*/" if benchmark else "*/*/"
+        for folder in sorted(self.root.glob(pattern)):
+            if any((folder / name).exists() for name in _OWN_FILES):
+                yield RunDir(folder)
 
     def runs(self, benchmark: str | None = None) -> Iterator[RunDir]:
         """Every readable run folder (see `unreadable`), optionally of one benchmark only."""

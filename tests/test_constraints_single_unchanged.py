@@ -1,10 +1,14 @@
-"""The single-constraint results are what they were before constraints became vectors: the records of the `tabular`
-preset's first 3 seeds (45 runs of its 150, wall time aside) hash to the digests the code before the change wrote to
-tests/data/tabular_records_v1.json (all 150 runs), and no record of a one-constraint env carries a per-constraint
-field."""
+"""The single-constraint results stay what they were: the records of the `tabular` preset's first 3 seeds (45 runs,
+wall time aside) equal those in tests/data/tabular_records_v2.json, and no record of a one-constraint env carries a
+per-constraint field.
 
-import hashlib
+The pin was written by commit a55a069 (whose records hashed to the digests of v1, the code from before constraints
+became vectors, on the Intel machine that ran its CI) on an AMD EPYC machine, floats at 12 significant digits. Exact
+digests proved machine-dependent (the same code gives other last bits on another CPU), so floats are compared to a
+relative 1e-9 and everything else exactly: a change of method moves them far more."""
+
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -12,7 +16,7 @@ import pytest
 from icrl_bench.suite.cli import main
 from icrl_bench.suite.records import PER_CONSTRAINT
 
-PINNED = json.loads((Path(__file__).parent / "data" / "tabular_records_v1.json").read_text())
+PINNED = json.loads((Path(__file__).parent / "data" / "tabular_records_v2.json").read_text())
 
 
 @pytest.fixture(scope="module")
@@ -22,15 +26,24 @@ def tabular_store(tmp_path_factory) -> Path:
     return results / "tabular"
 
 
+def _same(value: object, pinned: object) -> bool:
+    """Equal, floats to a relative 1e-9 (null in the pin, and in the store, is an undefined number)."""
+    if isinstance(pinned, float) and isinstance(value, float):
+        return math.isclose(value, pinned, rel_tol=1e-9, abs_tol=1e-12)
+    return value == pinned
+
+
 def test_every_tabular_run_keeps_its_id_and_its_records(tabular_store):
     runs = sorted(p.name for p in tabular_store.iterdir() if p.is_dir())
-    assert len(runs) == 45 and set(runs) <= set(PINNED)
+    assert runs == sorted(PINNED)
     changed = []
     for run_id in runs:
         rows = [json.loads(line) for line in (tabular_store / run_id / "iterations.jsonl").read_text().splitlines()]
         assert not any(name in row for row in rows for name in PER_CONSTRAINT)
-        for row in rows:
-            row.pop("wall_s")
-        if hashlib.sha256(json.dumps(rows, sort_keys=True).encode()).hexdigest() != PINNED[run_id]["records_sha256"]:
+        fields, pinned = PINNED[run_id]["fields"], PINNED[run_id]["rows"]
+        same = len(rows) == len(pinned) and all(
+            set(row) == {"wall_s", *fields} and all(_same(row[f], p) for f, p in zip(fields, want, strict=True))
+            for row, want in zip(rows, pinned, strict=True))
+        if not same:
             changed.append(run_id)
     assert not changed, f"records changed for {len(changed)} runs, e.g. {changed[:3]}"

@@ -7,6 +7,7 @@ from __future__ import annotations
 import errno
 import html
 import json
+import math
 import os
 import re
 import shlex
@@ -44,10 +45,9 @@ def _strip(records: list[Any]) -> list[dict[str, Any]]:
 def test_a_store_under_a_file_is_refused_before_anything_runs(tmp_path, finished, capsys):
     (tmp_path / "afile").write_text("not a folder")
     results = tmp_path / "afile" / "results"
-    assert main(["run", str(tmp_path / "tiny.toml"), "--results", str(results), "--quiet"]) == 1
+    assert main(["run", str(tmp_path / "tiny.toml"), "--results", str(results), "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert f"icrl-bench: error: cannot write {results}/.write-test: Not a directory (a file stands where a folder is " \
-           f"needed, or choose another folder); everything written before is kept" in err
+    assert err == f"icrl-bench: error: --results `{results}`: `{tmp_path / 'afile'}` is a file, not a folder\n"
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes through permission bits")
@@ -130,6 +130,12 @@ def _truncate(run: RunDir) -> None:
     path.write_bytes(path.read_bytes()[:-40])
 
 
+def _garble_second_line(run: RunDir) -> None:
+    path = run.path / "iterations.jsonl"
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text(lines[0] + lines[1][:30] + "\n" + "".join(lines[2:]))
+
+
 def _edit_record(line: int, **changes: Any) -> Callable[[RunDir], None]:
     def edit(run: RunDir) -> None:
         path = run.path / "iterations.jsonl"
@@ -160,7 +166,15 @@ def _drop_last_line(run: RunDir) -> None:
 
 
 DAMAGE = [
-    (_truncate, r"iterations.jsonl line 3: not valid JSON \(.+\): truncated or edited by hand"),
+    (_truncate, r"iterations.jsonl line 3: torn \(the file ends inside it\) but status.json says `done`: truncated or "
+                r"edited by hand"),
+    (_garble_second_line, r"iterations.jsonl line 2: not valid JSON \(.+\): truncated or edited by hand"),
+    (_edit_record(1, eval_violation=math.nan), r"iterations.jsonl line 2: fields eval_violation are not finite"),
+    (_edit_record(1, eval_return=None), r"iterations.jsonl line 2: field `eval_return` = None is not a number"),
+    (_edit_record(0, dual=math.inf), r"iterations.jsonl line 1: fields dual are infinite \(an undefined value is null\)"),
+    (lambda run: (run.path / "spec.json").unlink(),
+     r"spec.json is missing \(deleted or moved\?\) but the folder holds status.json, iterations.jsonl, curve.jsonl, "
+     r"checkpoint: without its spec"),
     (_edit_record(0, eval_return="oops"), r"iterations.jsonl line 1: field `eval_return` = 'oops' is not a number"),
     (_edit_record(1, note="good run"), r"iterations.jsonl line 2: unknown fields note \(a newer record schema, or edited"),
     (_edit_record(2, k=2.5), r"iterations.jsonl line 3: field `k` = 2.5 is not an integer"),
@@ -173,7 +187,8 @@ DAMAGE = [
     (_edit_json("spec.json", seed=-1), r"spec.json: not a run spec \(ValueError: seed must be an integer >= 0, got -1\)"),
     (_edit_json("status.json", status="finished"), r"status.json: `status` must be one of done, failed, interrupted, new, "
                                                    r"running, not 'finished'"),
-    (lambda run: (run.path / "curve.jsonl").write_text("{\"k\": 0, \"env_st"), r"curve.jsonl line 1: not valid JSON"),
+    (lambda run: (run.path / "curve.jsonl").write_text("{\"k\": 0, \"env_st"), r"curve.jsonl line 1: torn"),
+    (lambda run: (run.path / "curve.jsonl").write_text("{\"k\": 0, \"env_st\n"), r"curve.jsonl line 1: not valid JSON"),
     (lambda run: (run.path / "status.json").write_text(""), r"status.json: not valid JSON at line 1, column 1"),
     # from an older schema: the store's schema number, or a record layout that lacks today's fields
     (_edit_json("status.json", schema=0), r"status.json: written with an older store schema \(0\); this icrl-bench reads "
@@ -200,6 +215,10 @@ def test_a_damaged_run_is_reported_never_mixed_in_and_the_rest_still_reports(tmp
     assert "| 1 | al-rl c\\_rho=1 rho0=0.5 |" in board and "lagrangian" not in board
     assert f"- **left out**: unreadable run tiny/{run.path.name}: " in board
 
+    assert main(["export", str(finished), "--table", "runs", "--out", str(tmp_path / "runs.csv")]) == 0
+    assert f"warning: unreadable run {run.path}, left out" in capsys.readouterr().err
+    assert len((tmp_path / "runs.csv").read_text().splitlines()) == 2  # the header and the readable run
+
     damaged = snapshot(run.path)
     assert main(["run", str(tmp_path / "tiny.toml"), "--results", str(finished), "--quiet"]) == 1
     err = capsys.readouterr().err
@@ -209,10 +228,24 @@ def test_a_damaged_run_is_reported_never_mixed_in_and_the_rest_still_reports(tmp
     assert snapshot(run.path) == damaged  # the evidence is kept as it was
 
 
+def test_a_finished_run_whose_spec_was_deleted_is_unreadable_everywhere_never_done(tmp_path, finished, capsys):
+    run = _runs(finished)["lagrangian"]
+    (run.path / "spec.json").unlink()
+    assert main(["status", str(finished)]) == 0
+    out = capsys.readouterr().out
+    assert "tiny: 2 runs: done 1, unreadable 1" in out and f"  UNREADABLE {run.path}: spec.json is missing" in out
+    assert main(["plan", str(tmp_path / "tiny.toml"), "--results", str(finished)]) == 0
+    assert "unreadable" in capsys.readouterr().out
+    assert main(["run", str(tmp_path / "tiny.toml"), "--results", str(finished), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "done 0, skipped (already done) 1," in err and "unreadable 1" in err and "UNREADABLE lagrangian" in err
+    assert not (run.path / "spec.json").exists()  # left as it was, never rewritten
+
+
 def test_a_store_with_nothing_readable_says_so(tmp_path, finished):
     for run in _runs(finished).values():
         _truncate(run)
-    with pytest.raises(ValueError, match=r"no readable runs in .* \(2 unreadable: iterations.jsonl line 3: not valid JSON"):
+    with pytest.raises(ValueError, match=r"no readable runs in .* \(2 unreadable: iterations.jsonl line 3: torn"):
         build_report(ResultsStore(finished), tmp_path / "site")
 
 

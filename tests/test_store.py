@@ -1,6 +1,7 @@
 """The results store and runner: atomic records, no recomputation, failures isolated, resume from checkpoints."""
 
 import json
+import math
 
 import pytest
 
@@ -123,3 +124,52 @@ def test_an_artifact_is_a_plain_file_beside_the_records_never_one_of_the_stores_
     for bad in ("status.json", "../escape.txt", "checkpoint", ".lock"):
         with pytest.raises(ValueError, match="a plain file name"):
             run.write_artifact(bad, "x")
+
+
+def test_each_iteration_appends_one_record_to_the_log_instead_of_rewriting_it(tmp_path):
+    """The cost of a run stays linear in K: after the attempt's first record the log is only appended to (the same
+    file, growing by one line), never replaced as a whole."""
+    store, spec = ResultsStore(tmp_path), _spec(iterations=6)
+    log = store.run(spec).path / "iterations.jsonl"
+    seen: list[tuple[int, int]] = []
+
+    def look() -> bool:  # asked after each record is written
+        seen.append((log.stat().st_ino, len(log.read_text().splitlines())))
+        return False
+
+    assert execute(spec, store, should_stop=look) == "done"
+    assert [n for _, n in seen] == [1, 2, 3, 4, 5, 6]
+    assert len({inode for inode, _ in seen}) == 1  # one file throughout: appended, not replaced
+
+
+def test_a_torn_last_line_from_a_kill_is_dropped_and_the_rerun_gives_the_uninterrupted_records(tmp_path):
+    store = ResultsStore(tmp_path)
+    reference, cut = _spec(iterations=6), _spec(iterations=6, benchmark="t2")
+    execute(reference, store)
+    run = store.run(cut)
+    assert execute(cut, store, should_stop=lambda: len(run.records()) == 3) == "interrupted"
+    full = (store.run(reference).path / "iterations.jsonl").read_text().splitlines(keepends=True)
+    with open(run.path / "iterations.jsonl", "a") as f:  # what a kill -9 in the middle of the next append leaves
+        f.write(full[3][:25])
+    with open(run.path / "curve.jsonl", "a") as f:
+        f.write('{"k": 3, "env_st')
+    assert [r.k for r in run.records()] == [0, 1, 2] and run.problem() is None
+    assert execute(cut, store) == "done"
+    strip = [{**r.to_dict(), "wall_s": 0} for r in store.run(reference).records()]
+    assert [{**r.to_dict(), "wall_s": 0} for r in run.records()] == strip
+    assert (run.path / "iterations.jsonl").read_text().endswith("}\n") and run.problem() is None
+
+
+def test_records_are_strict_json_with_null_for_what_is_undefined(tmp_path):
+    """jq and JavaScript read the logs: no NaN literal; an undefined optional value is null, read back as NaN."""
+    store, spec = ResultsStore(tmp_path), _spec(iterations=2)
+    execute(spec, store)
+
+    def refuse(constant: str) -> None:
+        raise ValueError(f"{constant} is not JSON")
+
+    text = (store.run(spec).path / "iterations.jsonl").read_text()
+    rows = [json.loads(line, parse_constant=refuse) for line in text.splitlines()]
+    assert rows[0]["projected_steps"] is None  # no safety layer on this run
+    assert all(isinstance(row["eval_return"], float) for row in rows)
+    assert math.isnan(store.run(spec).records()[0].projected_steps)
