@@ -77,6 +77,16 @@ _SOLVERS: dict[str, str] = {
 _SB3_FALLBACK = "icrl_bench.baselines.sb3_solver:make_solver"
 
 
+def own_learners() -> list[str]:
+    """The learners the suite solves itself (exact policy iteration), not through stable-baselines3."""
+    return list(_SOLVERS)
+
+
+def writes_learner_logs(learner: str) -> bool:
+    """Whether a run with `learner` can write `--learner-logs`: SB3's logger does; the suite's own solvers have none."""
+    return learner not in _SOLVERS
+
+
 def make_solver(ctx: RunContext, env: gym.Env, safety_layer: bool = False) -> InnerSolver:
     """The inner solver named by `ctx.spec.learner`: exact policy iteration, or a stable-baselines3 learner."""
     target = _SOLVERS.get(ctx.spec.learner, _SB3_FALLBACK)

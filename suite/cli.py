@@ -12,13 +12,17 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from icrl_bench.suite.errors import SpecError, SuiteError, unknown
+from icrl_bench.suite.errors import OutputError, SpecError, SuiteError, unknown
 from icrl_bench.suite.registry import ALGORITHMS
-from icrl_bench.suite.spec import EXECUTORS, Preset, load_preset, preset_names, with_overrides
+from icrl_bench.suite.spec import EXECUTORS, Preset, RunSpec, load_preset, preset_names, with_overrides
 from icrl_bench.suite.store import ResultsStore, StoreWriteError
 
 if TYPE_CHECKING:
     from icrl_bench.suite.checks import Plan
+
+EXIT_LOCKED = 3
+"""`run`'s exit status when every run it could run ended well but some were left to another process that holds them
+(another `run` on the same store): the benchmark is not finished yet, so `run && report` reports no partial store."""
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -34,9 +38,9 @@ def _cmd_list(args: argparse.Namespace) -> int:
     for env_id in [*envs.ICRL_IDS, *args.imported_envs]:
         spec = gym.spec(env_id)
         print(f"  {env_id:<32} {spec.entry_point}  (max_episode_steps={spec.max_episode_steps})")
-    from icrl_bench.baselines.learners import learner_names
+    from icrl_bench.baselines.learner_catalog import listed_learner_names  # from source: no torch or JAX to import
 
-    print("learners (`learner = ...` in a preset; sbx: ones with the `jax` extra):\n  " + ", ".join(learner_names()))
+    print("learners (`learner = ...` in a preset; sbx: ones with the `jax` extra):\n  " + ", ".join(listed_learner_names()))
     print("presets:")
     for name in preset_names():
         preset = load_preset(name)
@@ -56,11 +60,12 @@ def _warn_unreadable(store: ResultsStore, benchmark: str | None) -> None:
 def _cmd_run(args: argparse.Namespace) -> int:
     from icrl_bench.suite.runner import run_benchmark
 
+    _no_file_in_the_way("--results", Path(args.results))
     preset, planned = _planned(args)
     specs = planned.specs
     if not specs:
-        print(f"nothing to run: preset `{preset.name}` has no runs for --algo {args.algo} --env {args.env}", file=sys.stderr)
-        return 2
+        raise SpecError(_nothing_to_run(preset, args, planned))
+    _check_learner_logs(args.learner_logs, specs)
     store = ResultsStore(args.results)
     executor = args.executor or preset.executor
     if len(specs) >= PLAN_LINE_RUNS:
@@ -69,9 +74,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         slots = _slots(executor, args.workers)
         print(summary_line(preset.name, specs, forecast(specs, store, slots), slots), file=sys.stderr)
     print(f"{preset.name}: {len(specs)} runs -> {store.root}/{preset.name}", file=sys.stderr)
-    imports = [m for m in args.imports if m not in ALGORITHMS.import_errors]
     summary = run_benchmark(specs, store, quiet=args.quiet, executor=executor, workers=args.workers,
-                            ray_address=args.ray_address, run_timeout=args.run_timeout, imports=imports,
+                            ray_address=args.ray_address, run_timeout=args.run_timeout, imports=args.imports,
                             learner_logs=args.learner_logs)
     print(f"done {summary.done}, skipped (already done) {summary.skipped}, locked by another process {summary.locked}, "
           f"interrupted {summary.interrupted}, not started {summary.not_started}, failed {len(summary.failed)}, "
@@ -91,7 +95,78 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"interrupted{cause}: {summary.interrupted} runs stopped (each resumes from its last finished iteration), "
               f"{summary.not_started} not started: run the same command again to resume", file=sys.stderr)
         return 143 if summary.aborted == "SIGTERM" else 130
-    return 0 if summary.ok and not planned.left_out else 1
+    if not summary.ok or planned.left_out:
+        return 1
+    if summary.locked:
+        print(f"{summary.locked} runs are being computed by another process on this store, so the benchmark is not "
+              f"finished (exit status {EXIT_LOCKED}): run the same command again once that process is done",
+              file=sys.stderr)
+        return EXIT_LOCKED
+    return 0
+
+
+def _nothing_to_run(preset: Preset, args: argparse.Namespace, planned: Plan) -> str:
+    """Why `run` has nothing to run: its algorithms were left out, the filters match no run, or the preset names none."""
+    if planned.left_out:
+        return f"nothing to run: every run of preset `{preset.name}` needs an algorithm left out (the warnings above)"
+    filters = [f"{flag} {' '.join(names)}" for flag, names in (("--algo", args.algo), ("--env", args.env)) if names]
+    if filters:
+        return (f"nothing to run: no run of preset `{preset.name}` matches {' and '.join(filters)} "
+                f"(`icrl-bench plan {preset.name}` lists its runs)")
+    return f"nothing to run: preset `{preset.name}` names no runs"
+
+
+def _check_learner_logs(formats: Sequence[str], specs: Sequence[RunSpec]) -> None:
+    """Refuse --learner-logs where no run's learner writes a log (the suite's own solvers have none), rather than
+    ignore it; where only some runs' learners do, say which write nothing."""
+    from icrl_bench.baselines.solver import writes_learner_logs
+
+    silent = [spec for spec in specs if not writes_learner_logs(spec.learner)] if formats else []
+    if not silent:
+        return
+    learners = ", ".join(sorted({spec.learner for spec in silent}))
+    if len(silent) == len(specs):
+        raise SpecError(f"--learner-logs {' '.join(formats)}: no run would write a learner log: learner {learners} has "
+                        f"no log of its own (the stable-baselines3 and SBX learners log); drop --learner-logs")
+    _warn(f"--learner-logs: the {len(silent)} runs with learner {learners} write no learner log (it has none of its own)")
+
+
+def _no_file_in_the_way(flag: str, folder: Path) -> None:
+    """Raise OutputError when a file stands at `folder`, or above it, where the command would make or use a folder."""
+    for path in (folder, *folder.parents):
+        if os.path.isdir(path):
+            return
+        if os.path.lexists(path):
+            where = "" if path == folder else f": `{path}`"
+            raise OutputError(f"{flag} `{folder}`{where} is a file, not a folder")
+
+
+def _writable_folder(flag: str, folder: Path) -> None:
+    """Raise OutputError unless `folder` is, or can be made, a folder this process may write into."""
+    _no_file_in_the_way(flag, folder)
+    existing = next(path for path in (folder, *folder.parents) if os.path.isdir(path))
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise OutputError(f"{flag} `{folder}`: cannot write into `{existing}`: no permission, or a read-only filesystem")
+
+
+def _writable_file(flag: str, path: Path) -> None:
+    """Raise OutputError unless `path` can be written as a file: its folder exists and may be written, no folder at it."""
+    if os.path.isdir(path):
+        raise OutputError(f"{flag} `{path}` is a folder, not a file")
+    folder = path.parent
+    if not os.path.isdir(folder):
+        _no_file_in_the_way(flag, folder)
+        raise OutputError(f"{flag} `{path}`: its folder `{folder}` does not exist (create it first)")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise OutputError(f"{flag} `{path}`: cannot write into `{folder}`: no permission, or a read-only filesystem")
+
+
+def _existing_store(folder: str) -> ResultsStore:
+    """The results store in `folder`, which must exist: a mistyped store path is a mistake, not an empty store."""
+    root = Path(folder)
+    if not root.is_dir():
+        raise SpecError(f"results store `{root}` does not exist ({root.resolve()} is no folder)")
+    return ResultsStore(root)
 
 
 PLAN_LINE_RUNS = 20  # `run` of at least this many runs first prints the plan's one-line summary
@@ -116,6 +191,7 @@ def _planned(args: argparse.Namespace) -> tuple[Preset, Plan]:
 def _cmd_plan(args: argparse.Namespace) -> int:
     from icrl_bench.suite.forecast import forecast, render
 
+    _no_file_in_the_way("--results", Path(args.results))
     preset, planned = _planned(args)
     slots = _slots(args.executor or preset.executor, args.workers)
     print(render(preset.name, planned.specs, forecast(planned.specs, ResultsStore(args.results), slots), slots))
@@ -125,10 +201,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 def _cmd_status(args: argparse.Namespace) -> int:
     from icrl_bench.suite.status import render, store_status
 
-    root = Path(args.results_dir)
-    if not root.is_dir():
-        raise SpecError(f"results store `{root}` does not exist ({root.resolve()} is no folder)")
-    print(render(store_status(ResultsStore(root)), str(root)))
+    print(render(store_status(_existing_store(args.results_dir)), args.results_dir))
     return 0
 
 
@@ -136,10 +209,16 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from icrl_bench.reports.build import build_report
     from icrl_bench.reports.selection import preset_selection
 
-    store = ResultsStore(args.results_dir)
+    store, out = _existing_store(args.results_dir), Path(args.out)
+    _writable_folder("--out", out)
     selection = preset_selection(args.benchmark) if args.benchmark else None  # a preset path names its benchmark
     _warn_unreadable(store, selection.benchmark if selection else args.benchmark)
-    written = build_report(store, Path(args.out), benchmark=args.benchmark, all_runs=args.all_runs, imports=args.imports)
+    try:
+        written = build_report(store, out, benchmark=args.benchmark, all_runs=args.all_runs, imports=args.imports)
+    except OSError as exc:  # a write into --out failed (the checks above passed): the path and the reason, no traceback
+        if exc.filename is None or not Path(exc.filename).is_relative_to(out):
+            raise
+        raise OutputError(f"--out `{out}`: cannot write {exc.filename}: {exc.strerror or exc}") from exc
     for path in written:
         print(path)
     return 0
@@ -148,12 +227,16 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from icrl_bench.suite.tables import iterations_frame, runs_frame
 
-    store = ResultsStore(args.results_dir)
+    store, out = _existing_store(args.results_dir), Path(args.out)
+    _writable_file("--out", out)
     if args.benchmark and args.benchmark not in store.benchmarks():
         raise unknown("benchmark", args.benchmark, store.benchmarks(), f"In {store.root}")
     _warn_unreadable(store, args.benchmark)
     frame = iterations_frame(store, args.benchmark) if args.table == "iterations" else runs_frame(store, args.benchmark)
-    frame.drop(columns=["params", "learner_kwargs", "env_kwargs"], errors="ignore").to_csv(args.out, index=False)
+    try:
+        frame.drop(columns=["params", "learner_kwargs", "env_kwargs"], errors="ignore").to_csv(out, index=False)
+    except OSError as exc:  # the checks above passed, the write did not (a full disk, a race)
+        raise OutputError(f"--out `{out}`: cannot write it: {exc.strerror or exc}") from exc
     print(f"{len(frame)} rows -> {args.out}", file=sys.stderr)
     return 0
 
@@ -198,11 +281,16 @@ def _executor(name: str) -> str:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="icrl-bench", description=__doc__)
     parser.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
-                        help="import MODULE first (registers out-of-tree algorithms or envs); repeatable")
+                        help="import MODULE first (registers out-of-tree algorithms or envs); one that fails to import "
+                        "stops the command (exit status 2); repeatable")
     sub = parser.add_subparsers(dest="command", required=True)
     sub.add_parser("list", help="algorithms with their defaults, envs, presets").set_defaults(func=_cmd_list)
 
-    run = sub.add_parser("run", help="run a preset (a shipped name or a .toml path) into the results store")
+    run = sub.add_parser("run", help="run a preset (a shipped name or a .toml path) into the results store",
+                         epilog=f"exit status: 0 every run is done; 1 some run failed, was unreadable or was left out, or "
+                         f"the store could not be written; 2 a mistake in the preset or on the command line (nothing "
+                         f"ran); {EXIT_LOCKED} the other runs ended well but some are being computed by another process "
+                         f"on the same store (not finished yet: `run && report` stops); 130 Ctrl-C; 143 SIGTERM")
     plan = sub.add_parser("plan", help="what `run` would do: the preset's runs by env and configuration, which the store "
                           "has, and an estimate of the time from the store's measured rates of similar runs")
     for command in (run, plan):
@@ -272,7 +360,8 @@ def _error(exc: Exception) -> None:
 
 def _import_modules(args: argparse.Namespace) -> None:
     """Import every --import module (given before or after the command) from the current folder first, as Python's
-    own `python -m` would; remember the env ids they register, for `list`."""
+    own `python -m` would; remember the env ids they register, for `list`. One that fails is a SpecError (exit 2):
+    its algorithms and envs are unregistered first, and nothing runs."""
     import gymnasium as gym
 
     args.imports = [*args.imports, *getattr(args, "imports_after", [])]
@@ -280,9 +369,15 @@ def _import_modules(args: argparse.Namespace) -> None:
         sys.path.insert(0, os.getcwd())
     before = set(gym.registry)
     for module in args.imports:
-        failure = ALGORITHMS.import_module(module)
-        if failure:
-            _warn(f"--import `{module}` failed: {failure}; what it registers is unavailable, everything else goes on")
+        envs = set(gym.registry)
+        try:
+            ALGORITHMS.import_module(module)  # what it registered before it failed is unregistered
+        except Exception as exc:  # a module the user named that does not import is a mistake of the command line
+            for env_id in set(gym.registry) - envs:
+                del gym.registry[env_id]
+            problem = " ".join(str(exc).split())
+            raise SpecError(f"--import `{module}` failed: {type(exc).__name__}: {problem}; nothing was done (fix the module, "
+                            f"or leave out --import {module})") from exc
     args.imported_envs = sorted(set(gym.registry) - before)
 
 

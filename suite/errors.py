@@ -26,6 +26,11 @@ class ParameterError(SuiteError, ValueError):
     """A parameter value out of its allowed range; factories raise it so that a preset is rejected before training."""
 
 
+class OutputError(SuiteError):
+    """An output path that cannot be written (no such folder, a file in the way, no permission): names the path and
+    why, said before anything is written, so that a mistyped path costs no work and loses nothing."""
+
+
 class AlgorithmError(RuntimeError):
     """An algorithm's own code failed (its module did not import, or its factory raised): names the module and error."""
 

@@ -66,7 +66,7 @@ class Registry:
     def __init__(self, group: str, builtin: str | None = None) -> None:
         self._specs: dict[str, AlgorithmSpec] = {}
         self._group, self._builtin, self._loaded = group, builtin, False
-        self.import_errors: dict[str, str] = {}  # module -> "Type: message" of each out-of-tree module that failed
+        self.import_errors: dict[str, str] = {}  # module -> "Type: message" of each entry point that failed to load
         self.default_check: Callable[[Algorithm, RunSpec], None] | None = None
         """The pre-flight of an algorithm that has no `check(spec)` of its own: set by the built-in package (the inner
         solver's build, with a safety layer where the algorithm's `safety_layer` is true), so the core names none."""
@@ -107,14 +107,17 @@ class Registry:
             except Exception as exc:  # a broken plugin must not take the built-in algorithms down with it
                 self.import_errors[ep.value] = f"{type(exc).__name__}: {exc}"
 
-    def import_module(self, module: str) -> str | None:
-        """Import an out-of-tree module that registers algorithms; on failure keep and return `Type: message`."""
+    def import_module(self, module: str) -> None:
+        """Import a module the user named (`--import`); when it raises, unregister the algorithms it registered before
+        failing and re-raise, so that nothing of a half-imported module stays usable."""
+        self._load()  # the built-ins and entry points first: a user module that imports them must not roll them back
+        before = set(self._specs)
         try:
             importlib.import_module(module)
-        except Exception as exc:
-            self.import_errors[module] = f"{type(exc).__name__}: {exc}"
-            return self.import_errors[module]
-        return None
+        except Exception:
+            for name in set(self._specs) - before:
+                del self._specs[name]
+            raise
 
     def failed_imports(self) -> str:
         """` Not loaded: module `m` failed to import: Error: ....` when some module failed, else ""."""

@@ -289,16 +289,20 @@ def plugin_dir(tmp_path, monkeypatch):
         sys.modules.pop(module, None)
 
 
-def test_a_module_that_fails_to_import_leaves_out_only_its_algorithm(tmp_path, finished, plugin_dir, capsys):
+def test_an_entry_point_that_fails_to_import_leaves_out_only_its_algorithm(tmp_path, finished, plugin_dir, monkeypatch,
+                                                                          capsys):
     (plugin_dir / "user_broken.py").write_text("import not_installed_dependency\n")
+    dist = plugin_dir / "user_broken-0.1.dist-info"  # an installed plugin (a module given by --import that fails is an
+    dist.mkdir()                                      # error: tests/test_cli_mistakes.py)
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: user-broken\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[icrl_bench.algorithms]\nuser_broken = user_broken\n")
+    monkeypatch.setattr(ALGORITHMS, "_loaded", False)
     body = _grid('name = "user-algo"') + '[[experiment.algo]]\nname = "lagrangian"\n'
     before = snapshot(finished)
-    code = main(["--import", "user_broken", "run", str(_preset(tmp_path, body)), "--results", str(finished), "--quiet"])
+    code = main(["run", str(_preset(tmp_path, body)), "--results", str(finished), "--quiet"])
     err = capsys.readouterr().err
     assert code == 1
     failure = "module `user_broken` failed to import: ModuleNotFoundError: No module named 'not_installed_dependency'"
-    assert "icrl-bench: warning: --import `user_broken` failed: ModuleNotFoundError: No module named " \
-           "'not_installed_dependency'; what it registers is unavailable, everything else goes on" in err
     assert "icrl-bench: warning: algorithm `user-algo` left out: no algorithm `user-algo`." in err and failure in err
     assert "done 1," in err  # lagrangian ran
     assert all(snapshot(finished)[path] == data for path, data in before.items())
