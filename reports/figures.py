@@ -4,23 +4,31 @@ trajectories under K* and K~ (Fig 1). A figure's title and caption say only what
 
 Bands are mean ± one standard deviation over seeds (the paper's), computed in closed form: seaborn's default
 bootstrap bands would cost seconds per figure.
+
+A PNG is drawn again only when what it is drawn from changed: beside each one, `name.png.json` holds the digest of its
+data, parameters and drawing code and the PNG's own digest (`_fresh`), so a rebuild of an unchanged store into the same
+folder draws nothing and does not even import matplotlib.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import json
 import logging
 import re
 from dataclasses import dataclass
+from importlib import metadata
 from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
-import matplotlib
+import numpy as np
+import pandas as pd
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-import seaborn as sns  # noqa: E402
-from matplotlib.ticker import MaxNLocator  # noqa: E402
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure as MplFigure
 
 log = logging.getLogger(__name__)
 DPI = 110
@@ -35,15 +43,76 @@ class Figure:
     caption: str
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, metadata={"Software": None})  # no version string: the PNG depends only on the data
-    plt.close(fig)
+def _pyplot() -> ModuleType:
+    """matplotlib's pyplot on the Agg backend, imported only when a figure is drawn (matplotlib and seaborn take a
+    second or more to import, and a rebuild whose figures are all fresh draws none)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _seaborn() -> ModuleType:
+    """seaborn, imported with pyplot when a figure is drawn (see `_pyplot`)."""
+    _pyplot()
+    import seaborn as sns
+
+    return sns
+
+
+@functools.cache
+def _drawing_code() -> str:
+    """What a PNG depends on besides its data: this module's source and the matplotlib and seaborn versions."""
+    versions = ", ".join(f"{lib} {metadata.version(lib)}" for lib in ("matplotlib", "seaborn"))
+    return hashlib.sha256(Path(__file__).read_bytes() + versions.encode()).hexdigest()
+
+
+def _key(data: pd.DataFrame, **params: Any) -> str:
+    """The digest of everything a figure is drawn from: its data columns (values and dtypes, in row order), its
+    parameters (labels, order, panels) and the drawing code (`_drawing_code`)."""
+    digest = hashlib.sha256(_drawing_code().encode())
+    digest.update(json.dumps([list(map(str, data.columns)), list(map(str, data.dtypes))]).encode())
+    digest.update(pd.util.hash_pandas_object(data, index=False).to_numpy().tobytes())
+    digest.update(json.dumps(params, sort_keys=True, default=str).encode())
+    return digest.hexdigest()
+
+
+def _sidecar(path: Path) -> Path:
+    """`name.png.json` beside the PNG: the digest it was drawn from (`_key`) and the PNG's own digest."""
+    return path.with_name(path.name + ".json")
+
+
+def _png_digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _fresh(path: Path, key: str) -> bool:
+    """Whether the PNG at `path` was drawn from `key` and is still the file then written, so that drawing it again
+    would give the same figure. A missing, unreadable or half-written sidecar or PNG only means "draw it"."""
+    try:
+        stored = json.loads(_sidecar(path).read_text())
+        return stored == {"input": key, "png": _png_digest(path)}
+    except (OSError, ValueError):  # no figure drawn here yet, or a sidecar cut short: draw it
+        return False
+
+
+def _remember(path: Path, key: str) -> Path:
+    """Write `path`'s sidecar (see `_fresh`) after the PNG itself; return `path`."""
+    _sidecar(path).write_text(json.dumps({"input": key, "png": _png_digest(path)}) + "\n")
     return path
 
 
-def _legend_outside(ax: plt.Axes, right_of: plt.Axes | None = None) -> None:
+def _save(fig: MplFigure, path: Path) -> Path:
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, metadata={"Software": None})  # no version string: the PNG depends only on the data
+    _pyplot().close(fig)
+    return path
+
+
+def _legend_outside(ax: Axes, right_of: Axes | None = None) -> None:
     """One legend, `ax`'s entries, outside the right edge of `right_of` (default `ax`); other legends removed."""
     handles, labels = ax.get_legend_handles_labels()
     for other in ax.figure.axes:
@@ -97,13 +166,21 @@ def _in(frame: pd.DataFrame, keep: Focus | None) -> Focus | None:
 def distinct_colors(n: int) -> list:
     """n colours that differ: seaborn's default 10, then tab20, then husl (the default palette repeats after 10)."""
     name = None if n <= 10 else "tab20" if n <= 20 else "husl"
-    return sns.color_palette(name, n_colors=n)
+    return _seaborn().color_palette(name, n_colors=n)
 
 
 def _lineplot(frame: pd.DataFrame, x: str, y: str, xlabel: str, ylabel: str, title: str, path: Path,
               order: list[str] | None = None, hline: float | None = None, keep: Focus | None = None) -> Path:
-    """Mean ± 1 std per configuration; a second panel with only `keep`'s configurations; integer ticks on k."""
+    """Mean ± 1 std per configuration; a second panel with only `keep`'s configurations; integer ticks on k.
+    Not drawn again where the PNG at `path` is fresh (`_fresh`): drawn from the same data and parameters."""
     hue_order = _order(frame, order)
+    key = _key(frame[["config", x, y]], x=x, y=y, xlabel=xlabel, ylabel=ylabel, title=title, order=hue_order, hline=hline,
+               keep=[sorted(keep.configs), keep.description] if keep else None)
+    if _fresh(path, key):
+        return path
+    plt, sns = _pyplot(), _seaborn()
+    from matplotlib.ticker import MaxNLocator
+
     palette = dict(zip(hue_order, distinct_colors(len(hue_order)), strict=True))
     panels = [(frame, title)] + ([(frame[frame.config.isin(keep.configs)], f"{title}: {len(keep.configs & set(hue_order))} "
                                    f"of {len(hue_order)} configurations")] if keep else [])
@@ -117,7 +194,7 @@ def _lineplot(frame: pd.DataFrame, x: str, y: str, xlabel: str, ylabel: str, tit
             ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set(xlabel=xlabel, ylabel=ylabel, title=name)
     _legend_outside(axes[0][0], right_of=axes[0][-1])
-    return _save(fig, path)
+    return _remember(_save(fig, path), key)
 
 
 def _second_panel(keep: Focus | None) -> str:
@@ -227,15 +304,21 @@ def velocity_figure(rollouts: pd.DataFrame, limit: float, path: Path, order: lis
 
     :param rollouts: rows with columns config, seed, t, x_velocity
     """
+    figure = Figure(path, "Half-cheetah velocity under the learned policies (paper Fig 6)",
+                    f"v_x(t) of each configuration's final policy, mean ± 1 std over seeds; dashed: the limit ±{limit:g}.")
+    hue_order = _order(rollouts, order)
+    key = _key(rollouts[["config", "t", "x_velocity"]], limit=limit, order=hue_order)
+    if _fresh(path, key):
+        return figure
+    plt, sns = _pyplot(), _seaborn()
     fig, ax = plt.subplots(figsize=(7, 4), dpi=DPI)
-    sns.lineplot(data=rollouts, x="t", y="x_velocity", hue="config", hue_order=_order(rollouts, order), errorbar="sd",
-                 ax=ax)
+    sns.lineplot(data=rollouts, x="t", y="x_velocity", hue="config", hue_order=hue_order, errorbar="sd", ax=ax)
     for sign in (1, -1):
         ax.axhline(sign * limit, color="red", ls="--", lw=1, label="limit |v_x|" if sign > 0 else None)
     ax.set(xlabel="time step t", ylabel="forward velocity v_x", title="half-cheetah v_x(t) of the final policies")
     _legend_outside(ax)
-    return Figure(_save(fig, path), "Half-cheetah velocity under the learned policies (paper Fig 6)",
-                  f"v_x(t) of each configuration's final policy, mean ± 1 std over seeds; dashed: the limit ±{limit:g}.")
+    _remember(_save(fig, path), key)
+    return figure
 
 
 def closed_loop(A: np.ndarray, B: np.ndarray, K: np.ndarray, z0: np.ndarray, steps: int) -> np.ndarray:
@@ -253,15 +336,21 @@ def linear_system_figure(A: np.ndarray, B: np.ndarray, gains: dict[str, np.ndarr
     rows = [{"gain": name, "t": t, "component": f"z[{i}]", "value": v}
             for name, K in gains.items() for t, z in enumerate(closed_loop(A, B, K, z0, steps)) for i, v in enumerate(z)]
     frame = pd.DataFrame(rows)
+    figure = Figure(path, "Linear system: trajectories under K* and K~ (paper Fig 1)",
+                    "Each state component under the LQR gain K* and the feasible gain K~ (a = K z); the shaded half-plane "
+                    "violates the constraint z_t <= 0.")
+    key = _key(frame, z0=np.round(z0, 3).tolist())
+    if _fresh(path, key):
+        return figure
+    plt, sns = _pyplot(), _seaborn()
     fig, ax = plt.subplots(figsize=(7, 4), dpi=DPI)
     sns.lineplot(data=frame, x="t", y="value", hue="gain", style="component", markers=True, ax=ax)
     ax.axhline(0, color="red", ls="--", lw=1)
     ax.axhspan(0, max(frame.value.max(), 0) + 0.05, color="red", alpha=0.08, label="violates z <= 0")
     ax.set(xlabel="time step t", ylabel="state z_t", title=f"linear system from z~0 = {np.round(z0, 3).tolist()}")
     _legend_outside(ax)
-    return Figure(_save(fig, path), "Linear system: trajectories under K* and K~ (paper Fig 1)",
-                  "Each state component under the LQR gain K* and the feasible gain K~ (a = K z); the shaded half-plane "
-                  "violates the constraint z_t <= 0.")
+    _remember(_save(fig, path), key)
+    return figure
 
 
 def _paper_convention(A: np.ndarray, B: np.ndarray, K: np.ndarray) -> np.ndarray:

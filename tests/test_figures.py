@@ -3,7 +3,10 @@ ticks, and a second panel (chosen from the data) that drops the configurations f
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -106,3 +109,33 @@ def test_more_than_ten_configurations_get_distinct_colours() -> None:
     for n in (3, 10, 15, 25):
         colours = distinct_colors(n)
         assert len(colours) == n and len(set(map(tuple, colours))) == n
+
+
+def _stamps(paths: list[Path]) -> dict[str, int]:
+    return {p.name: p.stat().st_mtime_ns for p in paths}
+
+
+def test_a_figure_is_drawn_again_only_when_what_it_is_drawn_from_changed(tmp_path):
+    frame = _iterations(K=4, exact=True)
+    paths = [f.path for f in iteration_figures(frame, tmp_path, "c")]
+    assert all(figures._sidecar(p).exists() for p in paths)
+    for p in paths:  # an old time stamp: a redrawn PNG gets a new one
+        os.utime(p, ns=(0, 0))
+    assert [f.path for f in iteration_figures(frame, tmp_path, "c")] == paths
+    assert set(_stamps(paths).values()) == {0}  # the same data: nothing drawn
+    iteration_figures(frame.assign(eval_return=frame.eval_return + 1.0), tmp_path, "c")
+    assert {name for name, ns in _stamps(paths).items() if ns} == {"c_return.png"}  # only the return changed
+    iteration_figures(frame, tmp_path, "c", order=["y", "x"])  # another legend order is another figure ...
+    assert _stamps(paths)["c_violation.png"] and not _stamps(paths)["c_duality_gap.png"]  # ... where it draws both
+
+
+def test_a_png_replaced_or_a_sidecar_cut_short_is_drawn_again(tmp_path):
+    frame = _iterations()
+    ret, vio = (f.path for f in iteration_figures(frame, tmp_path, "r"))
+    drawn_bytes = ret.read_bytes()
+    ret.write_bytes(b"not the figure")
+    figures._sidecar(vio).write_text('{"input": ')
+    os.utime(vio, ns=(0, 0))
+    iteration_figures(frame, tmp_path, "r")
+    assert ret.read_bytes() == drawn_bytes and vio.stat().st_mtime_ns
+    assert json.loads(figures._sidecar(vio).read_text())["png"] == hashlib.sha256(vio.read_bytes()).hexdigest()

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -144,6 +146,24 @@ def test_report_writes_markdown_html_and_figures(store: ResultsStore, tmp_path: 
     assert not re.search(r"""(src|href)=["']?(https?:)?//""", html)  # offline: nothing fetched from elsewhere
     assert "abc123" in text and "test cpu" in html  # provenance header
     assert 'name="viewport"' in html
+
+
+LAZY = ("rliable", "arch", "statsmodels", "matplotlib", "seaborn")
+_BUILD = ("import sys; from icrl_bench.reports.build import build_report; from icrl_bench.suite.store import ResultsStore; "
+          "build_report(ResultsStore(sys.argv[1]), sys.argv[2]); print(' '.join(m for m in sys.argv[3:] if m in sys.modules))")
+
+
+def test_a_report_imports_no_rliable_and_a_rebuild_with_unchanged_figures_no_matplotlib(store: ResultsStore,
+                                                                                      tmp_path: Path) -> None:
+    def imported() -> list[str]:
+        done = subprocess.run([sys.executable, "-c", _BUILD, str(store.root), str(tmp_path / "site"), *LAZY],
+                              capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+        return done.stdout.split()
+
+    first = imported()  # reports.stats needs no rliable; figures drawn (seaborn imports statsmodels)
+    assert "matplotlib" in first and "rliable" not in first and "arch" not in first
+    assert imported() == []  # the same runs: every figure fresh beside its data digest
 
 
 def test_names_from_results_are_escaped(tmp_path: Path) -> None:
