@@ -6,6 +6,9 @@ single-constraint result is computed exactly as before), and the quadratic penal
 
 from __future__ import annotations
 
+import json
+import math
+import reprlib
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from typing import Any, Protocol
@@ -13,7 +16,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from icrl_bench.baselines.solver import Evaluation
-from icrl_bench.suite.errors import ParameterError, check_range
+from icrl_bench.suite.errors import ParameterError, SpecError, check_range
 
 Lam = float | tuple[float, ...]
 """A multiplier: a float for one constraint, one float per constraint (a tuple) for several."""
@@ -202,3 +205,94 @@ class Multipliers:
 
     def with_state(self, state: Mapping[str, Any]) -> Multipliers:
         return replace(self, **state)
+
+
+_SHORT = reprlib.Repr()
+"""Plugin objects in messages: their repr, cut at 160 characters."""
+_SHORT.maxother = 160
+
+_RULE_MEMBERS = ("lam", "rho", "updated", "state", "with_state")
+
+
+def _rule_name(rule: object) -> str:
+    return f"{type(rule).__module__}.{type(rule).__qualname__}"
+
+
+def _called(rule: MultiplierRule, method: str, *args: Any) -> Any:
+    """`rule.method(*args)`, whatever it raises said as the pre-flight's mistake naming the method."""
+    try:
+        return getattr(rule, method)(*args)
+    except Exception as exc:
+        raise SpecError(f"`{method}` raised {type(exc).__name__}: {exc}") from exc
+
+
+def _check_returned(rule: Any, method: str, m: int) -> None:
+    """What `method` gave is a rule (its members there), with lam <= 0 (each of m entries) and rho >= 0, finite."""
+    if missing := [name for name in _RULE_MEMBERS if not hasattr(rule, name)]:
+        raise SpecError(f"`{method}` returned {_SHORT.repr(rule)} (a {type(rule).__qualname__}), not a multiplier rule "
+                        f"(it has no {', '.join(missing)}): it must return the rule for the next iteration, e.g. "
+                        f"dataclasses.replace(self, lam=...)")
+    lam, rho = np.asarray(rule.lam, dtype=float), rule.rho
+    if m > 1 and lam.size != m:
+        raise SpecError(f"{method}: lam = {rule.lam!r} has {lam.size} entries, but the env has {m} constraints: one "
+                        f"multiplier per constraint (see ConstraintAware)")
+    if not (np.all(np.isfinite(lam)) and np.all(lam <= 0)):
+        raise SpecError(f"{method}: lam = {rule.lam!r} must be <= 0 and finite, each entry (the multiplier of a <= 0 "
+                        f"constraint; the surrogate is r + lam * Relu(g), so lam > 0 would reward the violation)")
+    if isinstance(rho, bool) or not isinstance(rho, int | float) or not (math.isfinite(rho) and rho >= 0):
+        raise SpecError(f"{method}: rho = {rho!r} must be a finite number >= 0 (the quadratic penalty)")
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Whether two multipliers (or penalties) are equal as a checkpoint writes them (a list for a tuple)."""
+    return json.dumps(as_lam(a)) == json.dumps(as_lam(b))
+
+
+def _check_state(rule: MultiplierRule, method: str, m: int, evaluation: Evaluation, start: MultiplierRule) -> None:
+    """`rule.state()` is JSON data, and the `start` rule's `with_state` of it read back (as a resumed run restores a
+    checkpoint) gives a rule with the same lam, rho and state that moves as `rule` does on the next update."""
+    state = _called(rule, "state")
+    try:
+        text = json.dumps(state, sort_keys=True)
+    except (TypeError, ValueError) as exc:
+        raise SpecError(f"`state()` (after {method}) returned {_SHORT.repr(state)}, which is not JSON data ({exc}): a "
+                        f"checkpoint keeps it as JSON; give plain numbers, strings, lists and dicts") from exc
+    back = _called(start, "with_state", json.loads(text))
+    _check_returned(back, "with_state(state())", m)
+    for name, was, now in (("lam", rule.lam, back.lam), ("rho", rule.rho, back.rho)):
+        if not _same(was, now):
+            raise SpecError(f"`with_state(state())` (after {method}) gives {name} = {now!r}, not {was!r}: with_state must "
+                            f"restore what state() keeps, or a resumed run would not continue where it stopped")
+    if (again := json.dumps(_called(back, "state"), sort_keys=True)) != text:
+        raise SpecError(f"`with_state(state())` (after {method}) gives a rule whose state() is {again}, not {text}: "
+                        f"with_state must restore what state() keeps")
+    ahead, restored = _called(rule, "updated", evaluation), _called(back, "updated", evaluation)
+    _check_returned(ahead, "updated(evaluation)", m)
+    _check_returned(restored, "updated(evaluation)", m)
+    for name in ("lam", "rho"):
+        if not _same(getattr(ahead, name), getattr(restored, name)):
+            raise SpecError(f"`with_state(state())` (after {method}) gives a rule that updates to {name} = "
+                            f"{getattr(restored, name)!r}, where the rule it was saved from updates to {name} = "
+                            f"{getattr(ahead, name)!r}: state() must keep everything updated() reads, or a resumed run "
+                            f"would not repeat the uninterrupted one")
+
+
+def check_rule(rule: MultiplierRule, m: int) -> None:
+    """Before any training, call the rule as the outer loop will on a dummy evaluation (each constraint violated once):
+    each method's result a rule with lam <= 0 (each of the env's m constraints) and rho >= 0, and its `state()` JSON
+    that `with_state` restores. A plugin's mistake is said here, naming the rule and method, not after iteration 0."""
+    ones = np.ones(m) if m > 1 else 1.0
+    evaluation = Evaluation.of(0.0, ones, ones)
+    try:
+        _check_returned(rule, "the rule", m)
+        after = _called(rule, "updated", evaluation)
+        _check_returned(after, "updated(evaluation)", m)
+        _check_state(rule, "the start", m, evaluation, rule)
+        _check_state(after, "updated(evaluation)", m, evaluation, rule)
+        if update_every(rule):
+            costs = TrainingCosts(1.0 * m, 1.0 * m, 1, tuple(np.ones(m)) if m > 1 else ())
+            inside = _called(rule, "updated_in_learner", costs)
+            _check_returned(inside, "updated_in_learner(costs)", m)
+            _check_state(inside, "updated_in_learner(costs)", m, evaluation, rule)
+    except SpecError as exc:
+        raise SpecError(f"the multiplier rule {_rule_name(rule)}: {exc}") from exc

@@ -14,7 +14,7 @@ from pathlib import Path
 import gymnasium as gym
 
 from icrl_bench import envs  # noqa: F401  (registers the icrl/ ids)
-from icrl_bench.baselines.multipliers import MultiplierRule, for_constraints, total, update_every
+from icrl_bench.baselines.multipliers import MultiplierRule, check_rule, for_constraints, total, update_every
 from icrl_bench.baselines.solver import InnerSolver, check_solver, make_solver
 from icrl_bench.envs.costs import declared_constraints
 from icrl_bench.envs.targets import Target, target_of
@@ -38,8 +38,9 @@ class MultiplierMethod:
     safety_layer: bool = False
 
     def check(self, spec: RunSpec) -> None:
-        """The pre-flight the suite asks of an algorithm: the in-learner update period fits the budget, and the run's
-        inner solver builds (with the safety layer where there is one)."""
+        """The pre-flight the suite asks of an algorithm: the in-learner update period fits the budget, the rule behaves
+        as the loop needs (`check_rule`: its results, lam's sign, its checkpoint state) on the env's constraints, and
+        the run's inner solver builds (with the safety layer where there is one)."""
         every, steps = update_every(self.multipliers), spec.budget.steps_per_iter
         if every and not steps:
             raise SpecError(f"`{spec.algo}`: an in-learner update every {every} training steps needs a learner that "
@@ -48,7 +49,11 @@ class MultiplierMethod:
             raise SpecError(f"`{spec.algo}`: an in-learner update every {every} training steps must divide "
                             f"budget.steps_per_iter = {steps}, so that no update window spans two iterations; use a "
                             f"divisor of {steps} (e.g. {divisor_below(steps, every)})")
-        for_constraints(self.multipliers, _constraints_of(spec.env_id, json_key(dict(spec.env_kwargs))))
+        m = _constraints_of(spec.env_id, json_key(dict(spec.env_kwargs)))
+        try:
+            check_rule(for_constraints(self.multipliers, m), m)
+        except SpecError as exc:
+            raise SpecError(f"`{spec.algo}`: {exc}") from exc
         check_solver(spec, self.safety_layer)
 
     def run(self, ctx: RunContext) -> Iterator[IterationRecord]:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -12,6 +14,7 @@ from icrl_bench.baselines.multipliers import Lam, MultiplierRule, surrogate, upd
 from icrl_bench.baselines.solver import Evaluation
 from icrl_bench.envs.tabular import TabularModel
 from icrl_bench.suite.context import RunContext
+from icrl_bench.suite.errors import RegistryError
 
 
 def policy_iteration(model: TabularModel, reward: np.ndarray, policy: np.ndarray, max_iter: int = 1000) -> np.ndarray:
@@ -118,11 +121,26 @@ class PolicyIterationSolver:
         return self.policy[np.asarray(observation)], None
 
 
+def check_options(options: Mapping[str, Any], model: TabularModel) -> None:
+    """The exact solver takes no learner_kwargs, as the deep learners refuse what they do not take: an option it would
+    ignore is refused (a discount out of [0, 1) as out of range, one inside it with where the discount is set)."""
+    for key, value in options.items():
+        if key == "gamma":
+            if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value < 1.0:
+                raise ValueError(f"learner_kwargs `gamma` = {value!r} is out of range: the discount must lie in [0, 1)")
+            raise RegistryError(f"learner `policy-iteration` has no option `gamma` (in learner_kwargs): the exact solver "
+                                f"plans with the env's own discount ({model.gamma:g} here); set env_kwargs.gamma instead")
+        raise RegistryError(f"learner `policy-iteration` has no option `{key}` (in learner_kwargs): the exact solver "
+                            f"takes no options; drop it")
+
+
 def make_solver(ctx: RunContext, env: gym.Env, safety_layer: bool) -> PolicyIterationSolver:
-    """Build the solver from an env that exposes `.model` (and `.shield` for the safety layer)."""
+    """Build the solver from an env that exposes `.model` (and `.shield` for the safety layer); its learner_kwargs are
+    checked here, so that the pre-flight (which builds the solver as a run would) refuses an option it would ignore."""
     base = env.unwrapped
     if not hasattr(base, "model"):
         raise TypeError(f"learner `policy-iteration` needs an env with a tabular `.model`; {ctx.spec.env_id} has none")
+    check_options(ctx.spec.learner_kwargs, base.model)
     shield = None
     if safety_layer:
         if not hasattr(base, "shield_table"):

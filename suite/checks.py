@@ -7,15 +7,20 @@ a factory that raises) leaves out only the runs that need it, with the module an
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import reprlib
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
 
-from icrl_bench.suite.env_check import check_env
-from icrl_bench.suite.errors import AlgorithmError, SpecError, did_you_mean
+from icrl_bench.suite.env_check import check_env, check_env_name
+from icrl_bench.suite.errors import AlgorithmError, RegistryError, SpecError, did_you_mean
 from icrl_bench.suite.registry import ALGORITHMS
-from icrl_bench.suite.spec import Preset, RunSpec, json_key
+from icrl_bench.suite.spec import Preset, PresetError, RunSpec, json_key, load_preset, with_overrides
+
+_SHORT = reprlib.Repr()
+"""Plugin objects in messages: their repr, cut at 160 characters."""
+_SHORT.maxother = 160
 
 
 @dataclass
@@ -28,8 +33,28 @@ class Plan:
     duplicates: list[str] = field(default_factory=list)
 
 
-def _check_filters(preset: Preset, algos: Sequence[str] | None, envs: Sequence[str] | None) -> None:
-    filters = (("--algo", "algorithms", algos, preset.algorithms()), ("--env", "envs", envs, preset.env_ids()))
+Entry = tuple[str, Mapping[str, Any]]
+"""(where, experiment): an `[[experiment]]` of a preset and where it was written."""
+
+
+def _entries(preset: Preset, unchecked: Sequence[Entry]) -> list[Entry]:
+    """The preset's experiments, then those its file got wrong (`unchecked`), each with where it was written."""
+    return [(preset.where(i), exp) for i, exp in enumerate(preset.experiments)] + list(unchecked)
+
+
+def _algo_names(exp: Mapping[str, Any]) -> list[tuple[int, str]]:
+    """(index, name) of each `[[experiment.algo]]` entry of `exp` that has a name (a file's mistakes may leave some out)."""
+    algos = exp.get("algo")
+    return [(j, algo["name"]) for j, algo in enumerate(algos if isinstance(algos, list) else [])
+            if isinstance(algo, dict) and isinstance(algo.get("name"), str)]
+
+
+def _check_filters(preset: Preset, algos: Sequence[str] | None, envs: Sequence[str] | None,
+                   unchecked: Sequence[Entry]) -> None:
+    entries = _entries(preset, unchecked)
+    algo_names = sorted({name for _, exp in entries for _, name in _algo_names(exp)})
+    env_ids = sorted({exp["env"] for _, exp in entries if isinstance(exp.get("env"), str)})
+    filters = (("--algo", "algorithms", algos, algo_names), ("--env", "envs", envs, env_ids))
     for flag, kind, asked, present in filters:
         for name in asked or []:
             if name not in present:
@@ -37,26 +62,91 @@ def _check_filters(preset: Preset, algos: Sequence[str] | None, envs: Sequence[s
                                 f"Its {kind}: {', '.join(present)}.")
 
 
-def plan(preset: Preset, algos: Sequence[str] | None = None, envs: Sequence[str] | None = None,
-         seeds: int | None = None) -> Plan:
-    """The preset's runs after every check (names, parameters, env and learner, each distinct setting built once)."""
-    _check_filters(preset, algos, envs)
+def _unknown_envs(entries: Sequence[Entry], envs: Sequence[str] | None) -> tuple[list[str], set[str]]:
+    """Each experiment's env id registered and its env_kwargs options the env takes, whatever its algorithms (an
+    unknown algorithm must not hide a mistyped env): a message per distinct bad setting, and the settings' keys."""
+    problems: list[str] = []
+    bad: set[str] = set()
+    for where, exp in entries:
+        env_id, env_kwargs = exp.get("env"), exp.get("env_kwargs", {})
+        if not isinstance(env_id, str) or ":" in env_id or (envs and env_id not in envs):
+            continue  # no id, or one the preset file already refused
+        kwargs = env_kwargs if isinstance(env_kwargs, dict) else {}
+        key = json_key([env_id, kwargs])
+        if key in bad:
+            continue
+        try:
+            check_env_name(env_id, kwargs)
+        except RegistryError as exc:
+            problems.append(f"{where}: {exc}")
+            bad.add(key)
+    return problems, bad
+
+
+def _unknown_algorithms(entries: Sequence[Entry], algos: Sequence[str] | None) -> dict[str, str]:
+    """Each algorithm name that is not registered (and --algo asks for), with where it is first named."""
     registered = set(ALGORITHMS.names())
-    missing = [name for name in preset.algorithms() if name not in registered and (not algos or name in algos)]
-    if missing and not ALGORITHMS.import_errors:  # a typo: no out-of-tree module failed that could have defined it
-        raise SpecError("\n".join(f"preset `{preset.name}`: {_unknown(name)}" for name in missing))
-    left_out = [f"algorithm `{name}` left out: {_unknown(name)}" for name in missing]
+    missing: dict[str, str] = {}
+    for where, exp in entries:
+        for j, name in _algo_names(exp):
+            if name not in registered and (not algos or name in algos):
+                missing.setdefault(name, f"{where}, [[experiment.algo]] {j + 1} (`{name}`)")
+    return missing
+
+
+IMPORT_HINT = "If it is defined in a module of yours, pass --import MODULE (or install it with an entry point)."
+
+
+def plan(preset: Preset, algos: Sequence[str] | None = None, envs: Sequence[str] | None = None,
+         seeds: int | None = None, unchecked: Sequence[Entry] = ()) -> Plan:
+    """The preset's runs after every check (names, parameters, env and learner, each distinct setting built once);
+    every mistake found is raised at once. `unchecked`: the experiments the preset file got wrong (a PresetError's),
+    whose env ids and algorithm names are checked too."""
+    _check_filters(preset, algos, envs, unchecked)
+    entries = _entries(preset, unchecked)
+    problems, bad_envs = _unknown_envs(entries, envs)
+    missing = _unknown_algorithms(entries, algos)
+    left_out = []
+    if ALGORITHMS.import_errors:  # an out-of-tree module failed that could have defined them: leave out their runs
+        left_out = [f"algorithm `{name}` left out: {_unknown(name)}" for name in missing]
+    else:  # a typo, or a module not imported
+        problems += [f"{where}: {_unknown(name)} {IMPORT_HINT}" for name, where in missing.items()]
     wanted = [name for name in (algos or preset.algorithms()) if name not in missing]
-    specs, duplicates = _distinct(preset, preset.expand(algos=wanted, envs=envs, seeds=seeds, resolve=ALGORITHMS.resolve)
-                                  if wanted else [])
-    built, problems, broken = _build_algorithms(preset, specs)
+    specs: list[RunSpec] = []
+    try:
+        specs = preset.expand(algos=wanted, envs=envs, seeds=seeds, resolve=ALGORITHMS.resolve) if wanted else []
+    except SpecError as exc:  # parameter mistakes, in every entry at once
+        problems += str(exc).splitlines()
+    specs, duplicates = _distinct(preset, specs)
+    built, built_problems, broken = _build_algorithms(preset, specs)
+    problems += built_problems
     left_out += broken.values()
     specs = [s for s in specs if s.algo not in broken]
-    problems += _check_solvers(preset, specs, built)
+    problems += _check_solvers(preset, specs, built, bad_envs)
     problems += _check_reference(preset, specs)
     if problems:
         raise SpecError("\n".join(dict.fromkeys(problems)))
     return Plan(specs, left_out, duplicates)
+
+
+def plan_preset(name_or_path: str, sets: Sequence[str] = (), algos: Sequence[str] | None = None,
+                envs: Sequence[str] | None = None, seeds: int | None = None) -> tuple[Preset, Plan]:
+    """What `icrl-bench run` / `plan` check: the preset loaded, its `--set` overrides applied, its runs planned; every
+    mistake of the three said at once (the file's own, then the names and settings of the rest of it)."""
+    mistakes: list[str] = []
+    unchecked: tuple[Entry, ...] = ()
+    try:
+        preset = load_preset(name_or_path)
+    except PresetError as exc:  # the file's mistakes: the pre-flight goes on with what of it is valid
+        mistakes, preset, unchecked = str(exc).splitlines(), exc.partial, exc.unchecked
+    try:
+        preset = with_overrides(preset, sets)
+        planned = plan(preset, algos=algos, envs=envs, seeds=seeds, unchecked=unchecked)
+    except SpecError as exc:
+        mistakes += str(exc).splitlines()
+    if mistakes:
+        raise SpecError("\n".join(dict.fromkeys(mistakes)))
+    return preset, planned
 
 
 def _distinct(preset: Preset, specs: list[RunSpec]) -> tuple[list[RunSpec], list[str]]:
@@ -91,11 +181,20 @@ def _build_algorithms(preset: Preset, specs: list[RunSpec]) -> tuple[dict[str, A
             continue
         built[key] = None
         try:
-            built[key] = ALGORITHMS.make(spec.algo, **spec.params)
+            algorithm = ALGORITHMS.make(spec.algo, **spec.params)
         except AlgorithmError as exc:  # its own code failed: only its runs are left out
             broken[spec.algo] = f"algorithm `{spec.algo}` left out: {exc}"
+            continue
         except (KeyError, TypeError, ValueError) as exc:
             problems.append(f"{preset.locate(spec)}: {exc}")
+            continue
+        if callable(getattr(algorithm, "run", None)):
+            built[key] = algorithm
+        else:  # e.g. a bare multiplier rule, not wrapped in MultiplierMethod: it would fail as the first run starts
+            problems.append(f"{preset.locate(spec)}: algorithm `{spec.algo}` ({ALGORITHMS.get(spec.algo).where}) "
+                            f"returned {_SHORT.repr(algorithm)} (a {type(algorithm).__qualname__}), which has no "
+                            f"`run(ctx)` method: a factory returns an Algorithm (see suite/registry.py), e.g. "
+                            f"MultiplierMethod(rule) for a multiplier rule")
     return built, problems, broken
 
 
@@ -117,12 +216,13 @@ def _check_reference(preset: Preset, specs: list[RunSpec]) -> list[str]:
     return []
 
 
-def _check_solvers(preset: Preset, specs: list[RunSpec], built: dict[str, Any]) -> list[str]:
+def _check_solvers(preset: Preset, specs: list[RunSpec], built: dict[str, Any], bad_envs: set[str]) -> list[str]:
     """Each distinct env setting made and stepped once (`check_env`), for every algorithm alike; then each algorithm's
-    `check(spec)` (the Algorithm protocol's optional pre-flight, else the registry's default) once per setting."""
+    `check(spec)` (the Algorithm protocol's optional pre-flight, else the registry's default) once per setting.
+    `bad_envs`: the env settings already found wrong (their runs are not checked further)."""
     problems: list[str] = []
     seen: set[str] = set()
-    bad_envs: set[str] = set()
+    bad_envs = set(bad_envs)
 
     def ask(key: str, check: Callable[[RunSpec], None], spec: RunSpec) -> bool:
         """Run `check(spec)` once per `key`; False (and the problem said) when it raised."""

@@ -4,6 +4,8 @@ it can be made and stepped, and its step() reports the constraint."""
 from __future__ import annotations
 
 import inspect
+from collections.abc import Mapping
+from typing import Any
 
 import gymnasium as gym
 from gymnasium.envs.registration import load_env_creator
@@ -16,21 +18,26 @@ _MAKE_OPTIONS = {"max_episode_steps", "disable_env_checker", "autoreset", "apply
 
 
 def check_env_id(spec: RunSpec) -> None:
+    """The env id of `spec` is registered, its kwargs are options it takes (see `check_env_name`)."""
+    check_env_name(spec.env_id, spec.env_kwargs)
+
+
+def check_env_name(env_id: str, env_kwargs: Mapping[str, Any]) -> None:
     """The env id is registered, its kwargs are options it takes; else the closest id or option and the valid ones."""
     from icrl_bench import envs
 
-    if spec.env_id not in gym.registry:
-        hint = did_you_mean(spec.env_id, gym.registry)
-        raise RegistryError(f"no env `{spec.env_id}`.{hint} The suite's: {', '.join(envs.ICRL_IDS)}; any other Gymnasium "
+    if env_id not in gym.registry:
+        hint = did_you_mean(env_id, gym.registry)
+        raise RegistryError(f"no env `{env_id}`.{hint} The suite's: {', '.join(envs.ICRL_IDS)}; any other Gymnasium "
                             f"id once registered (by a module given to --import).")
-    entry = gym.spec(spec.env_id).entry_point
+    entry = gym.spec(env_id).entry_point
     params = inspect.signature(load_env_creator(entry) if isinstance(entry, str) else entry).parameters
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
         return
     valid = sorted((set(params) | _MAKE_OPTIONS) - {"self"})
-    for key in spec.env_kwargs:
+    for key in env_kwargs:
         if key not in valid:
-            raise RegistryError(f"env `{spec.env_id}` has no option `{key}` (in env_kwargs).{did_you_mean(key, valid)} "
+            raise RegistryError(f"env `{env_id}` has no option `{key}` (in env_kwargs).{did_you_mean(key, valid)} "
                                 f"Valid: {', '.join(valid)}.")
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import math
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from importlib import metadata
@@ -48,9 +49,21 @@ class AlgorithmSpec:
     added: frozenset[str] = frozenset()
     per_constraint: frozenset[str] = frozenset()
 
+    @property
+    def where(self) -> str:
+        """`module.qualname` of the factory: where a message sends the reader of a plugin's mistake."""
+        return f"{self.factory.__module__}.{self.factory.__qualname__}"
+
 
 def _is_number(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _finite(value: Any) -> bool:
+    """False for an infinite or NaN number, or a list holding one: no parameter range admits them."""
+    if isinstance(value, list):
+        return all(map(_finite, value))
+    return not isinstance(value, float) or math.isfinite(value)
 
 
 def _as_param(value: Any, default: Any) -> Any:
@@ -138,7 +151,7 @@ class Registry:
 
     def resolve(self, name: str, params: Mapping[str, Any]) -> dict[str, Any]:
         """The factory's defaults overridden by `params` (an `added` parameter at its default left out); unknown names
-        and mistyped values are rejected."""
+        mistyped and non-finite values are rejected."""
         spec = self.get(name)
         valid = sorted(spec.defaults)
         wrong = [key for key in params if key not in spec.defaults]
@@ -151,6 +164,9 @@ class Registry:
             raise RegistryError(f"`{name}` has no parameters {said}. Valid: {', '.join(valid) or '(none)'}.")
         for key, value in params.items():
             default = spec.defaults[key]
+            if not _finite(value):
+                raise ParameterError(f"`{name}`: parameter `{key}` = {value!r} is not a finite number (inf and nan are "
+                                     f"in no parameter's range)")
             if key in spec.per_constraint and isinstance(value, list) and value and all(map(_is_number, value)):
                 continue
             ok = default is None or isinstance(value, type(default)) or (isinstance(default, float) and isinstance(value, int))
@@ -173,8 +189,7 @@ class Registry:
         except ParameterError as exc:
             raise ParameterError(f"`{name}`: {exc}") from exc
         except Exception as exc:
-            where = f"{spec.factory.__module__}.{spec.factory.__qualname__}"
-            raise AlgorithmError(f"algorithm `{name}` ({where}) failed to build: {type(exc).__name__}: {exc}") from exc
+            raise AlgorithmError(f"algorithm `{name}` ({spec.where}) failed to build: {type(exc).__name__}: {exc}") from exc
 
     def __iter__(self) -> Iterator[AlgorithmSpec]:
         return iter(self.get(n) for n in self.names())

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -263,57 +264,108 @@ _BUDGET = {"iterations": int, "steps_per_iter": int, "eval_episodes": int, "eval
 _ALGO = {"name": str, "params": dict, "grid": dict, "learner_kwargs": dict}
 
 
-def _check_table(table: object, schema: Mapping[str, type | tuple[type, ...]], required: Sequence[str], where: str) -> None:
-    """Every key known, of its type (a bool is no integer), the required ones present; else a SpecError at `where`."""
+class PresetError(SpecError):
+    """Every mistake of a preset file, one per line, with what of it was valid: `partial`, the preset of its valid
+    experiments, and `unchecked`, (where, experiment) of each experiment with a mistake, so that the pre-flight can still
+    check the env ids and algorithm names of all of them and say every mistake at once (`suite.checks.plan_preset`)."""
+
+    def __init__(self, mistakes: Sequence[str], partial: Preset, unchecked: Sequence[tuple[str, Mapping[str, Any]]]) -> None:
+        super().__init__("\n".join(dict.fromkeys(mistakes)))
+        self.partial, self.unchecked = partial, tuple(unchecked)
+
+
+def _table_mistakes(table: object, schema: Mapping[str, type | tuple[type, ...]], required: Sequence[str],
+                    where: str) -> list[str]:
+    """Every key known, of its type (a bool is no integer), the required ones present: one message per key that is not."""
     if not isinstance(table, dict):
-        raise SpecError(f"{where}: must be a table, got {table!r}")
+        return [f"{where}: must be a table, got {table!r}"]
+    mistakes = []
     for key, value in table.items():
         if key not in schema:
             valid = ", ".join(sorted(schema))
-            raise SpecError(f"{where}: unknown key `{key}`.{did_you_mean(key, schema)} Valid: {valid}.")
+            mistakes.append(f"{where}: unknown key `{key}`.{did_you_mean(key, schema)} Valid: {valid}.")
+            continue
         kinds = schema[key] if isinstance(schema[key], tuple) else (schema[key],)
         if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
             wanted = " or ".join(_KINDS[k] for k in kinds)
-            raise SpecError(f"{where}: `{key}` must be {wanted}, got {value!r}")
-    for key in required:
-        if key not in table:
-            raise SpecError(f"{where}: missing `{key}` (required)")
+            mistakes.append(f"{where}: `{key}` must be {wanted}, got {value!r}")
+    return mistakes + [f"{where}: missing `{key}` (required)" for key in required if key not in table]
 
 
-def _refuse_module_env_id(env_id: str, where: str) -> None:
+def _typed(table: Mapping[str, Any], key: str, schema: Mapping[str, type | tuple[type, ...]]) -> bool:
+    """Whether `table[key]` is there and of its schema type (so that it can be read further)."""
+    kinds = schema[key] if isinstance(schema[key], tuple) else (schema[key],)
+    value = table.get(key)
+    return isinstance(value, kinds) and (bool in kinds or not isinstance(value, bool))
+
+
+def _env_id_mistakes(env_id: str, where: str) -> list[str]:
     """A preset is data: `module:Env-v0` would make Gymnasium import `module`, so it is refused."""
-    if ":" in env_id:
-        module = env_id.split(":")[0]
-        raise SpecError(f"{where}: env `{env_id}` names a module to import (`{module}`); a preset is data and imports no "
-                        f"code: register the env in a module given to `icrl-bench --import {module}` and use its plain id")
+    if ":" not in env_id:
+        return []
+    module = env_id.split(":")[0]
+    return [f"{where}: env `{env_id}` names a module to import (`{module}`); a preset is data and imports no code: "
+            f"register the env in a module given to `icrl-bench --import {module}` and use its plain id"]
 
 
-def _check_algo(algo: object, where: str) -> None:
-    _check_table(algo, _ALGO, ["name"], where)
-    assert isinstance(algo, dict)
-    where = f"{where} (`{algo['name']}`)"
-    for key, values in algo.get("grid", {}).items():
+def _non_finite(value: Any, path: str) -> list[tuple[str, float]]:
+    """(path, number) of every number in `value` (in its lists and tables too) that is infinite or NaN."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return [(path, value)]
+    if isinstance(value, list):
+        return [found for i, v in enumerate(value) for found in _non_finite(v, f"{path}[{i}]")]
+    if isinstance(value, dict):
+        return [found for k, v in value.items() for found in _non_finite(v, f"{path}.{k}")]
+    return []
+
+
+def _options_mistakes(options: Mapping[str, Any], where: str) -> list[str]:
+    """Learner options are finite numbers where they are numbers (TOML's inf and nan would only fail in training)."""
+    return [f"{where}: learner_kwargs `{path}` = {number!r} is not a finite number"
+            for key, value in options.items() for path, number in _non_finite(value, key)]
+
+
+def _algo_mistakes(algo: object, where: str) -> list[str]:
+    mistakes = _table_mistakes(algo, _ALGO, ["name"], where)
+    if not isinstance(algo, dict):
+        return mistakes
+    where = f"{where} (`{algo['name']}`)" if _typed(algo, "name", _ALGO) else where
+    params = algo["params"] if _typed(algo, "params", _ALGO) else {}
+    for key, values in (algo["grid"] if _typed(algo, "grid", _ALGO) else {}).items():
         if not isinstance(values, list) or not values:
-            raise SpecError(f"{where}: grid `{key}` must be a non-empty array of values, got {values!r}")
-        if key in algo.get("params", {}):
-            raise SpecError(f"{where}: `{key}` is in both params and grid; keep it in one")
+            mistakes.append(f"{where}: grid `{key}` must be a non-empty array of values, got {values!r}")
+        elif key in params:
+            mistakes.append(f"{where}: `{key}` is in both params and grid; keep it in one")
+    if _typed(algo, "learner_kwargs", _ALGO):
+        mistakes += _options_mistakes(algo["learner_kwargs"], where)
+    return mistakes
 
 
-def _check_experiment(exp: object, where: str) -> None:
-    _check_table(exp, _EXPERIMENT, ["env", "algo"], where)
-    assert isinstance(exp, dict)
-    where = f"{where} (env {exp['env']})"
-    _refuse_module_env_id(exp["env"], where)
-    budget = exp.get("budget", {})
-    _check_table(budget, _BUDGET, ["iterations"], f"{where}, budget")
-    try:
-        Budget(**budget)
-    except ValueError as exc:
-        raise SpecError(f"{where}: {exc}") from exc
-    if not exp["algo"]:
-        raise SpecError(f"{where}: no [[experiment.algo]] entries; add at least one (name = \"al-rl\", say)")
-    for j, algo in enumerate(exp["algo"]):
-        _check_algo(algo, f"{where}, [[experiment.algo]] {j + 1}")
+def _experiment_mistakes(exp: object, where: str) -> list[str]:
+    """Every mistake of one `[[experiment]]` (its keys, env id, budget, learner options and algorithm entries)."""
+    mistakes = _table_mistakes(exp, _EXPERIMENT, ["env", "algo"], where)
+    if not isinstance(exp, dict):
+        return mistakes
+    if _typed(exp, "env", _EXPERIMENT):
+        where = f"{where} (env {exp['env']})"
+        mistakes += _env_id_mistakes(exp["env"], where)
+    if _typed(exp, "budget", _EXPERIMENT) or "budget" not in exp:
+        budget = exp.get("budget", {})
+        said = _table_mistakes(budget, _BUDGET, ["iterations"], f"{where}, budget")
+        mistakes += said
+        if not said:
+            try:
+                Budget(**budget)
+            except ValueError as exc:
+                mistakes.append(f"{where}: {exc}")
+    if _typed(exp, "learner_kwargs", _EXPERIMENT):
+        mistakes += _options_mistakes(exp["learner_kwargs"], where)
+    if _typed(exp, "algo", _EXPERIMENT):
+        if not exp["algo"]:
+            mistakes.append(f"{where}: no [[experiment.algo]] entries; add at least one (name = \"al-rl\", say)")
+        for j, algo in enumerate(exp["algo"]):
+            mistakes += _algo_mistakes(algo, f"{where}, [[experiment.algo]] {j + 1}")
+    return mistakes
 
 
 def _seeds(value: int | list[Any], where: str) -> tuple[int, ...]:
@@ -353,7 +405,8 @@ def load_preset(name_or_path: str, _including: tuple[str, ...] = ()) -> Preset:
     """A shipped preset by name, or a TOML file by path; `include = [...]` pulls in other presets' experiments.
 
     A preset is data: it is parsed with tomllib and checked against the schema (unknown keys are errors at every
-    level), and nothing in it is imported or run. Included paths are relative to the including file.
+    level), and nothing in it is imported or run. Included paths are relative to the including file. Every mistake is
+    found before any is said: they are raised together, one per line, as a PresetError (which keeps the valid part).
     """
     text, name, path = _read(name_or_path)
     source = f"preset file {path}" if path else f"preset `{name}`"
@@ -364,34 +417,50 @@ def load_preset(name_or_path: str, _including: tuple[str, ...] = ()) -> Preset:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(f"{source}: not valid TOML: {exc}") from exc
-    _check_table(data, _TOP, [], source)
-    if "reference" in data:
-        _check_table(data["reference"], _REFERENCE, ["name"], f"{source}, reference")
-    experiments, origins = [], []
-    for inc in data.get("include", []):
+    mistakes = _table_mistakes(data, _TOP, [], source)
+    reference = data.get("reference") if _typed(data, "reference", _TOP) else None
+    if reference is not None and (said := _table_mistakes(reference, _REFERENCE, ["name"], f"{source}, reference")):
+        mistakes, reference = mistakes + said, None
+    experiments, origins, unchecked = [], [], []
+    for inc in data["include"] if _typed(data, "include", _TOP) else []:
         if not isinstance(inc, str):
-            raise SpecError(f"{source}: `include` entries must be preset names or .toml paths, got {inc!r}")
+            mistakes.append(f"{source}: `include` entries must be preset names or .toml paths, got {inc!r}")
+            continue
         target = str(path.parent / inc) if path and inc.endswith(".toml") else inc
         try:
             included = load_preset(target, (*_including, key))
+        except PresetError as exc:
+            mistakes += [f"{source}: include `{inc}`: {line}" for line in str(exc).splitlines()]
+            included, unchecked = exc.partial, [*unchecked, *exc.unchecked]
         except (KeyError, ValueError) as exc:
-            raise SpecError(f"{source}: include `{inc}`: {exc}") from exc
+            mistakes.append(f"{source}: include `{inc}`: {exc}")
+            continue
         experiments += included.experiments
         origins += included.origins
-    for i, exp in enumerate(data.get("experiment", [])):
+    for i, exp in enumerate(data["experiment"] if _typed(data, "experiment", _TOP) else []):
         where = f"{source}, [[experiment]] {i + 1}"
-        _check_experiment(exp, where)
+        if said := _experiment_mistakes(exp, where):
+            mistakes += said
+            if isinstance(exp, dict):
+                unchecked.append((f"{where} (env {exp['env']})" if isinstance(exp.get("env"), str) else where, exp))
+            continue
         experiments.append(exp)
         origins.append(f"{where} (env {exp['env']})")
-    return Preset(
-        name=name,
-        description=data.get("description", ""),
-        seeds=_seeds(data.get("seeds", 3), source),
-        experiments=tuple(experiments),
-        origins=tuple(origins),
-        executor=_executor(data.get("executor", "serial"), source),
-        reference=data.get("reference"),
-    )
+    seeds: tuple[int, ...] = (0,)  # for the checks of the rest, where the preset's own are wrong
+    try:
+        seeds = _seeds(data["seeds"] if _typed(data, "seeds", _TOP) else 3, source)
+    except SpecError as exc:
+        mistakes.append(str(exc))
+    executor = data["executor"] if _typed(data, "executor", _TOP) else "serial"
+    if executor not in EXECUTORS:
+        mistakes.append(f"{source}: `executor`: {unknown('executor', executor, EXECUTORS)}")
+        executor = "serial"
+    preset = Preset(name=name, description=data["description"] if _typed(data, "description", _TOP) else "",
+                    seeds=seeds, experiments=tuple(experiments), origins=tuple(origins), executor=executor,
+                    reference=reference)
+    if mistakes:
+        raise PresetError(mistakes, preset, unchecked)
+    return preset
 
 
 _OVERRIDABLE = ("budget", "learner_kwargs", "env_kwargs")
@@ -405,10 +474,18 @@ def _override_value(text: str) -> Any:
         return text
 
 
+def _given(texts: Sequence[str]) -> str:
+    """`twice: 3 and 5`, `3 times: 3, 5 and 7`: how often a --set key was given, and its values."""
+    times = "twice" if len(texts) == 2 else f"{len(texts)} times"
+    return f"{times}: {', '.join(texts[:-1])} and {texts[-1]}"
+
+
 def with_overrides(preset: Preset, sets: Sequence[str]) -> Preset:
     """The preset with `--set section.key=value` applied to every experiment (sections: budget, learner_kwargs,
-    env_kwargs; `learner=NAME` too), checked again like the preset itself; a changed spec is a new run, as always."""
-    changes: list[tuple[str, str | None, Any]] = []
+    env_kwargs; `learner=NAME` too), checked again like the preset itself; a changed spec is a new run, as always.
+    A key given twice is a mistake (which value was meant is not for the suite to guess)."""
+    changes: dict[tuple[str, str | None], Any] = {}
+    texts: dict[str, list[str]] = {}
     problems = []
     for item in sets:
         name, sep, text = item.partition("=")
@@ -418,24 +495,21 @@ def with_overrides(preset: Preset, sets: Sequence[str]) -> Preset:
             problems.append(f"--set `{item}`: expected SECTION.KEY=VALUE with SECTION one of {', '.join(_OVERRIDABLE)} "
                             f"(or learner=NAME).{hint}")
             continue
-        changes.append((section, key or None, _override_value(text.strip())))
+        changes[section, key or None] = _override_value(text.strip())
+        texts.setdefault(name.strip(), []).append(text.strip())
+    problems += [f"--set `{name}` given {_given(given)}; give it once" for name, given in texts.items() if len(given) > 1]
     if problems:
         raise SpecError("\n".join(problems))
     experiments = []
     for i, exp in enumerate(preset.experiments):
         exp = {**exp}
-        for section, key, value in changes:
+        for (section, key), value in changes.items():
             if key is None:
                 exp[section] = value
             else:
                 exp[section] = {**exp.get(section, {}), key: value}
-        _check_experiment(exp, f"preset `{preset.name}` with --set {' '.join(sets)}, [[experiment]] {i + 1}")
+        problems += _experiment_mistakes(exp, f"preset `{preset.name}` with --set {' '.join(sets)}, [[experiment]] {i + 1}")
         experiments.append(exp)
+    if problems:
+        raise SpecError("\n".join(dict.fromkeys(problems)))
     return replace(preset, experiments=tuple(experiments))
-
-
-def _executor(name: str, source: str) -> str:
-    """The preset's default executor, one of EXECUTORS."""
-    if name not in EXECUTORS:
-        raise SpecError(f"{source}: `executor`: {unknown('executor', name, EXECUTORS)}")
-    return name

@@ -42,13 +42,16 @@ def _refused(finished: Path, argv: list[str], capsys: pytest.CaptureFixture[str]
 
 def test_unknown_algorithm_in_a_preset(tmp_path, finished, capsys):
     err = _refused(finished, ["run", str(_preset(tmp_path, _grid('name = "al_rl"')))], capsys)
-    assert "icrl-bench: error: preset `mine`: no algorithm `al_rl`. Did you mean `al-rl`? Registered: al-rl, " in err
+    where = f"preset file {tmp_path / 'mine.toml'}, [[experiment]] 1 (env icrl/Grid-v0), [[experiment.algo]] 1 (`al_rl`)"
+    assert f"icrl-bench: error: {where}: no algorithm `al_rl`. Did you mean `al-rl`? Registered: al-rl, " in err
+    assert err.rstrip().endswith("If it is defined in a module of yours, pass --import MODULE (or install it with an "
+                                 "entry point).")
 
 
 def test_unknown_env_in_a_preset(tmp_path, finished, capsys):
     body = _grid().replace("icrl/Grid-v0", "icrl/Grd-v0")
     err = _refused(finished, ["run", str(_preset(tmp_path, body))], capsys)
-    assert "(env icrl/Grd-v0), [[experiment.algo]] 1 (`al-rl`): no env `icrl/Grd-v0`. Did you mean `icrl/Grid-v0`? " \
+    assert "[[experiment]] 1 (env icrl/Grd-v0): no env `icrl/Grd-v0`. Did you mean `icrl/Grid-v0`? " \
            "The suite's: icrl/Grid-v0, icrl/GridTwoConstraints-v0, icrl/LinearSystem-v0" in err
 
 
