@@ -6,6 +6,7 @@ import fcntl
 import json
 import math
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -247,6 +248,36 @@ def test_sigkill_then_rerun_loses_nothing_and_recomputes_no_finished_run(tmp_pat
     reference = ResultsStore(tmp_path / "reference")
     assert run_benchmark(_specs(preset), reference, quiet=True).ok
     assert _records(store, "kill") == _records(reference, "kill")
+
+
+def test_kill_9_at_random_moments_of_a_long_run_then_a_rerun_gives_the_uninterrupted_records(tmp_path: Path) -> None:
+    """A kill can land mid-append (a torn last line), mid-checkpoint or between the two; each rerun resumes it."""
+    preset = tmp_path / "long.toml"
+    preset.write_text('seeds = 1\n[[experiment]]\nenv = "icrl/Grid-v0"\nbudget = { iterations = 400 }\n'
+                      '  [[experiment.algo]]\n  name = "lagrangian"\n')
+    results, rng = tmp_path / "results", random.Random(2026)
+    store = ResultsStore(results)
+    [spec] = _specs(preset)
+    kills = []
+    for _ in range(4):
+        proc = subprocess.Popen(_command(preset, results, "--quiet"), env=_env(), stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        deadline, start = time.monotonic() + 60, len(store.run(spec).records())
+        while len(store.run(spec).records()) <= start:  # the attempt has begun writing
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.01)
+        time.sleep(rng.uniform(0.0, 0.5))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        _wait_unlocked(store, "long")
+        kills.append(len(store.run(spec).records()))
+        assert store.run(spec).problem() is None, store.run(spec).problem()
+    assert 0 < kills[0] < kills[-1] < 400, kills  # each kill landed part-way, later than the one before
+    assert main(["run", str(preset), "--results", str(results), "--quiet"]) == 0
+    reference = ResultsStore(tmp_path / "reference")
+    assert run_benchmark(_specs(preset), reference, quiet=True).ok
+    assert _records(store, "long") == _records(reference, "long")
+    assert store.run(spec).status()["attempts"] == 5
 
 
 def _started(command: list[str], store: ResultsStore, benchmark: str, env: dict[str, str] | None = None,
