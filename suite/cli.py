@@ -112,7 +112,7 @@ def _nothing_to_run(preset: Preset, args: argparse.Namespace, planned: Plan) -> 
     filters = [f"{flag} {' '.join(names)}" for flag, names in (("--algo", args.algo), ("--env", args.env)) if names]
     if filters:
         return (f"nothing to run: no run of preset `{preset.name}` matches {' and '.join(filters)} "
-                f"(`icrl-bench plan {preset.name}` lists its runs)")
+                f"(`icrl-bench plan {args.preset}` lists its runs)")
     return f"nothing to run: preset `{preset.name}` names no runs"
 
 

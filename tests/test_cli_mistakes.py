@@ -197,9 +197,16 @@ def test_filters_that_leave_no_run_say_which(tmp_path, capsys):
                       '[[experiment.algo]]\nname = "al-rl"\n')
     code = main(["run", str(preset), "--algo", "al-rl", "--env", "icrl/Grid-v0", "--results", str(tmp_path / "r")])
     assert code == 2
-    assert _one_error(capsys) == ("nothing to run: no run of preset `two` matches --algo al-rl and --env icrl/Grid-v0 "
-                                  "(`icrl-bench plan two` lists its runs)")
+    assert _one_error(capsys) == (f"nothing to run: no run of preset `two` matches --algo al-rl and --env icrl/Grid-v0 "
+                                  f"(`icrl-bench plan {preset}` lists its runs)")
     assert not (tmp_path / "r").exists()
+
+
+def test_a_preset_that_names_no_runs_says_so(tmp_path, capsys):
+    preset = tmp_path / "empty.toml"
+    preset.write_text("seeds = 1\n")
+    assert main(["run", str(preset), "--results", str(tmp_path / "r")]) == 2
+    assert _one_error(capsys) == "nothing to run: preset `empty` names no runs"
 
 
 def test_learner_logs_of_an_exact_solver_are_refused_before_training(tmp_path, capsys):
@@ -209,3 +216,31 @@ def test_learner_logs_of_an_exact_solver_are_refused_before_training(tmp_path, c
     assert _one_error(capsys) == ("--learner-logs csv: no run would write a learner log: learner policy-iteration has no "
                                   "log of its own (the stable-baselines3 and SBX learners log); drop --learner-logs")
     assert not (tmp_path / "r").exists()
+
+
+MIXED_PRESET = """seeds = 1
+[[experiment]]
+env = "icrl/Grid-v0"
+learner = "policy-iteration"
+budget = { iterations = 2 }
+  [[experiment.algo]]
+  name = "lagrangian"
+[[experiment]]
+env = "icrl/LinearSystem-v0"
+learner = "PPO"
+budget = { iterations = 1, steps_per_iter = 128 }
+learner_kwargs = { n_steps = 128, batch_size = 64, n_epochs = 1, policy_kwargs = { net_arch = [16] } }
+  [[experiment.algo]]
+  name = "lagrangian"
+"""
+
+
+def test_learner_logs_of_a_preset_mixing_learners_name_the_runs_that_write_none(tmp_path, capsys):
+    preset = tmp_path / "mixed.toml"
+    preset.write_text(MIXED_PRESET)
+    store = ResultsStore(tmp_path / "r")
+    assert main(["run", str(preset), "--learner-logs", "csv", "--results", str(store.root), "--quiet"]) == 0
+    assert ("icrl-bench: warning: --learner-logs: the 1 runs with learner policy-iteration write no learner log (it has "
+            "none of its own)") in capsys.readouterr().err
+    logged = {run.spec().learner: (run.path / "learner-logs").is_dir() for run in store.runs()}
+    assert logged == {"policy-iteration": False, "PPO": True}
