@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 from icrl_bench.suite.errors import OutputError, SpecError, SuiteError, unknown
 from icrl_bench.suite.registry import ALGORITHMS
-from icrl_bench.suite.spec import EXECUTORS, Preset, RunSpec, load_preset, preset_names, with_overrides
+from icrl_bench.suite.spec import EXECUTORS, Preset, RunSpec, load_preset, preset_names
 from icrl_bench.suite.store import ResultsStore, StoreWriteError
 
 if TYPE_CHECKING:
@@ -179,10 +179,9 @@ def _slots(executor: str, workers: int | None) -> int:
 
 def _planned(args: argparse.Namespace) -> tuple[Preset, Plan]:
     """The preset of `run` / `plan` with its --set overrides, checked and expanded; its warnings said."""
-    from icrl_bench.suite.checks import plan
+    from icrl_bench.suite.checks import plan_preset
 
-    preset = with_overrides(load_preset(args.preset), args.set)
-    planned = plan(preset, algos=args.algo, envs=args.env, seeds=args.seeds)
+    preset, planned = plan_preset(args.preset, args.set, algos=args.algo, envs=args.env, seeds=args.seeds)
     for message in planned.left_out + planned.duplicates:
         _warn(message)
     return preset, planned

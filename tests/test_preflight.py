@@ -208,6 +208,8 @@ def test_the_file_mistakes_are_said_together_by_the_cli(tmp_path, finished, caps
     lines = _refused(finished, ["run", str(_preset(tmp_path, MANY_MISTAKES))], capsys)
     assert any("budget: unknown key `iteratons`" in line for line in lines)
     assert any("`seeds`: every seed must be an integer >= 0, got -1" in line for line in lines)
+    assert any("no env `icrl/Grd-v0`" in line for line in lines)
+    assert any("no algorithm `lagrangain`" in line for line in lines)
 
 
 def test_a_preset_error_keeps_the_valid_experiments(tmp_path):
