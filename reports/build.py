@@ -244,7 +244,8 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, a
         figures += extra
         sections.append(BenchmarkSection(
             name=bench, anchor=_slug(f"benchmark-{bench}", taken),
-            provenance=provenance_lines(benchmark_provenance(store, bench)) + _benchmark_notes(runs[runs.benchmark == bench]),
+            provenance=provenance_lines(benchmark_provenance(store, bench, only))  # the runs shown; the rest counted
+            + _benchmark_notes(runs[runs.benchmark == bench]),
             envs=envs,
             families=Table(aggregate.FAMILY_COLUMNS, aggregate.family_rows(families[families.benchmark == bench]
                                                                         if len(families) else families)),

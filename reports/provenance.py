@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as dt
 from collections import Counter
+from collections.abc import Collection
 from typing import Any
 
 from icrl_bench.suite.provenance import provenance
@@ -21,11 +22,14 @@ def _commit(prov: dict[str, Any]) -> str:
     return f"{(prov.get('commit') or 'unknown')[:12]}{flag}"
 
 
-def benchmark_provenance(store: ResultsStore, benchmark: str) -> dict[str, Any]:
+def benchmark_provenance(store: ResultsStore, benchmark: str, shown: Collection[str] | None = None) -> dict[str, Any]:
     """Preset, seeds, budgets, commits (with dirty flags), library versions, machines, dates and compute of one benchmark.
 
     Every field is a set or a count over runs, so a store that mixes commits or machines says so rather than
     showing one run's values as if they were everyone's.
+
+    :param shown: the run ids the report shows (a preset's current runs); the others are only counted, as `left_out`,
+        so that the header describes the runs of the tables below it. None: every run of the benchmark
     """
     seeds: set[int] = set()
     budgets: dict[str, set[str]] = {}
@@ -34,9 +38,13 @@ def benchmark_provenance(store: ResultsStore, benchmark: str) -> dict[str, Any]:
     machines: Counter[str] = Counter()
     pythons: set[str] = set()
     statuses: Counter[str] = Counter()
-    starts, ends, wall = [], [], 0.0
+    starts, ends, wall, left_out = [], [], 0.0, 0
     for run in store.runs(benchmark):
-        spec, status = run.spec(), run.status()
+        spec = run.spec()
+        if shown is not None and spec.run_id not in shown:
+            left_out += 1
+            continue
+        status = run.status()
         seeds.add(spec.seed)
         b = spec.budget
         budgets.setdefault(spec.env_id, set()).add(
@@ -56,7 +64,7 @@ def benchmark_provenance(store: ResultsStore, benchmark: str) -> dict[str, Any]:
             machines[_machine(prov.get("machine") or {})] += 1
             pythons.add(str(prov.get("python")))
     return {
-        "benchmark": benchmark, "seeds": sorted(seeds), "runs": dict(statuses),
+        "benchmark": benchmark, "seeds": sorted(seeds), "runs": dict(statuses), "left_out": left_out,
         "budgets": {env: sorted(v) for env, v in budgets.items()},
         "commits": dict(commits), "libraries": {k: sorted(v) for k, v in sorted(libraries.items())},
         "machines": dict(machines), "python": sorted(pythons),
@@ -76,10 +84,16 @@ def provenance_lines(p: dict[str, Any]) -> list[tuple[str, str]]:
     def counted(c: dict[str, int]) -> str:
         return "; ".join(f"{k} ({n} runs)" if len(c) > 1 else k for k, n in c.items()) or "unknown"
 
+    seeds, left_out = p["seeds"], p.get("left_out", 0)
+    one = left_out == 1
     return [
         ("preset", p["benchmark"]),
         ("runs", ", ".join(f"{n} {s}" for s, n in sorted(p["runs"].items()))),
-        ("seeds", ", ".join(map(str, p["seeds"]))),
+        *([("not shown", f"{left_out} run{'' if one else 's'} of benchmark {p['benchmark']} in the store "
+                         f"{'is' if one else 'are'} outside the preset's current runs (--all-runs shows "
+                         f"{'it' if one else 'them'})")]
+          if left_out else []),
+        ("seeds", f"{len(seeds)} (seed{'s' * (len(seeds) != 1)} {', '.join(map(str, seeds))})"),  # "seeds: 0" read as none
         *[(f"budget: {env}", "; ".join(b)) for env, b in p["budgets"].items()],
         ("commit", counted(p["commits"])),
         ("machine", counted(p["machines"])),

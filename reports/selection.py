@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import pandas as pd
 
+from icrl_bench.suite.checks import _check_reference
 from icrl_bench.suite.errors import SpecError
 from icrl_bench.suite.registry import ALGORITHMS
 from icrl_bench.suite.spec import load_preset, preset_names
@@ -28,7 +29,8 @@ class Selection:
 def preset_selection(name: str) -> Selection | None:
     """The selection of preset `name` (a shipped name or a .toml path); None when `name` is a plain benchmark name that
     no shipped preset has (a benchmark from a preset file given by name). A missing or broken preset file, or a preset
-    whose algorithms cannot be resolved (an `--import` missing), is an error."""
+    whose algorithms cannot be resolved (an `--import` missing), or whose `reference` matches none of its runs (the
+    report would compare against nothing; `icrl-bench run` refuses it with the same words), is an error."""
     if not name.endswith(".toml") and "/" not in name and name not in preset_names():
         return None
     preset = load_preset(name)  # a path that is no preset file is the user's mistake: say so
@@ -37,6 +39,8 @@ def preset_selection(name: str) -> Selection | None:
     except (KeyError, TypeError, ValueError) as exc:
         raise SpecError(f"preset `{name}` cannot be expanded to tell its runs from the store's others ({exc}); pass the "
                          f"`--import MODULE` that registers its algorithms, as for `icrl-bench run`") from exc
+    if problems := _check_reference(preset, specs):
+        raise SpecError(" ".join(problems))
     ref = preset.reference
     defaults = ALGORITHMS.get(ref["name"]).defaults if ref and ref["name"] in ALGORITHMS.names() else {}
     return Selection(preset.name, frozenset(s.run_id for s in specs),

@@ -357,3 +357,45 @@ def test_runs_of_one_env_judged_by_different_targets_say_so(tmp_path: Path) -> N
     text = build_report(s, tmp_path / "out")[0].read_text()
     assert ("- **target**: return ≥ -3, violation ≤ 0.5 (al-rl rho0=0.5); return ≥ -1, violation ≤ 0 (al-rl rho0=0.5)"
             in text)
+
+
+def test_a_preset_whose_reference_matches_none_of_its_runs_is_refused_as_run_refuses_it(
+        finished: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from icrl_bench.suite.cli import main
+    from icrl_bench.suite.errors import SpecError
+
+    preset = tmp_path / "tiny.toml"  # the preset `finished` ran, its reference named since: a λ0 no run has
+    preset.write_text('reference = { name = "lagrangian", params = { lam0 = 5.0 } }\n' + preset.read_text())
+    with pytest.raises(SpecError, match=r"reference `lagrangian lam0=5` matches none of the preset's `lagrangian` runs"):
+        build_report(ResultsStore(finished), tmp_path / "out", benchmark=str(preset))
+    capsys.readouterr()
+    assert main(["report", str(finished), "--benchmark", str(preset), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "matches none" in err and len(err.splitlines()) == 1 and not (tmp_path / "out").exists()
+    assert main(["run", str(preset), "--results", str(tmp_path / "r"), "--quiet"]) == 2  # `run` says the same
+    assert capsys.readouterr().err.strip().splitlines()[-1].endswith(err.split("matches none", 1)[1])
+
+
+def test_the_header_counts_only_the_runs_shown_and_says_how_many_the_preset_left_out(tmp_path: Path) -> None:
+    from icrl_bench.suite.registry import ALGORITHMS
+    from icrl_bench.suite.spec import load_preset
+
+    s = ResultsStore(tmp_path / "r")
+    spec = load_preset("tabular").expand(resolve=ALGORITHMS.resolve)[0]
+    write_run(s, spec, [False] * spec.budget.iterations)
+    for rho0 in (123.0, 456.0):  # runs the preset does not name (any more)
+        stale = RunSpec("tabular", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": rho0}), "icrl/Grid-v0", 7, spec.budget)
+        write_run(s, stale, [False] * stale.budget.iterations)
+    text = build_report(s, tmp_path / "a", benchmark="tabular")[0].read_text()
+    assert "- **runs**: 1 done\n" in text
+    assert ("- **not shown**: 2 runs of benchmark tabular in the store are outside the preset's current runs (--all-runs "
+            "shows them)") in text
+    assert f"- **seeds**: 1 (seed {spec.seed})\n" in text  # the seeds of the runs shown, not the others' 7
+    text = build_report(s, tmp_path / "b", benchmark="tabular", all_runs=True)[0].read_text()
+    assert "- **runs**: 3 done\n" in text and "not shown" not in text
+    assert f"- **seeds**: 2 (seeds {spec.seed}, 7)\n" in text
+
+
+def test_the_header_says_seed_0_where_one_seed_ran_not_seeds_0(finished: Path, tmp_path: Path) -> None:
+    text = build_report(ResultsStore(finished), tmp_path / "out")[0].read_text()
+    assert "- **seeds**: 1 (seed 0)\n" in text and "- **seeds**: 0\n" not in text
