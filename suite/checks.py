@@ -15,6 +15,7 @@ from typing import Any
 
 from icrl_bench.suite.env_check import check_env, check_env_name
 from icrl_bench.suite.errors import AlgorithmError, RegistryError, SpecError, did_you_mean
+from icrl_bench.suite.origin import RunOrigin, origins
 from icrl_bench.suite.registry import ALGORITHMS
 from icrl_bench.suite.spec import Preset, PresetError, RunSpec, json_key, load_preset, with_overrides
 
@@ -31,6 +32,8 @@ class Plan:
     specs: list[RunSpec]
     left_out: list[str] = field(default_factory=list)
     duplicates: list[str] = field(default_factory=list)
+    origins: dict[str, RunOrigin] = field(default_factory=dict)
+    """Each run id's origin, which `run` records when it creates the run."""
 
 
 Entry = tuple[str, Mapping[str, Any]]
@@ -98,10 +101,10 @@ IMPORT_HINT = "If it is defined in a module of yours, pass --import MODULE (or i
 
 
 def plan(preset: Preset, algos: Sequence[str] | None = None, envs: Sequence[str] | None = None,
-         seeds: int | None = None, unchecked: Sequence[Entry] = ()) -> Plan:
+         seeds: int | None = None, unchecked: Sequence[Entry] = (), overrides: Sequence[str] = ()) -> Plan:
     """The preset's runs after every check (names, parameters, env and learner, each distinct setting built once);
     every mistake found is raised at once. `unchecked`: the experiments the preset file got wrong (a PresetError's),
-    whose env ids and algorithm names are checked too."""
+    whose env ids and algorithm names are checked too; `overrides`: the `--set`s applied, for the runs' origins."""
     _check_filters(preset, algos, envs, unchecked)
     entries = _entries(preset, unchecked)
     problems, bad_envs = _unknown_envs(entries, envs)
@@ -112,12 +115,12 @@ def plan(preset: Preset, algos: Sequence[str] | None = None, envs: Sequence[str]
     else:  # a typo, or a module not imported
         problems += [f"{where}: {_unknown(name)} {IMPORT_HINT}" for name, where in missing.items()]
     wanted = [name for name in (algos or preset.algorithms()) if name not in missing]
-    specs: list[RunSpec] = []
+    located: list[tuple[RunSpec, int, int]] = []
     try:
-        specs = preset.expand(algos=wanted, envs=envs, seeds=seeds, resolve=ALGORITHMS.resolve) if wanted else []
+        located = preset.expand_located(algos=wanted, envs=envs, seeds=seeds, resolve=ALGORITHMS.resolve) if wanted else []
     except SpecError as exc:  # parameter mistakes, in every entry at once
         problems += str(exc).splitlines()
-    specs, duplicates = _distinct(preset, specs)
+    specs, duplicates = _distinct(preset, [spec for spec, _, _ in located])
     built, built_problems, broken = _build_algorithms(preset, specs)
     problems += built_problems
     left_out += broken.values()
@@ -126,7 +129,10 @@ def plan(preset: Preset, algos: Sequence[str] | None = None, envs: Sequence[str]
     problems += _check_reference(preset, specs)
     if problems:
         raise SpecError("\n".join(dict.fromkeys(problems)))
-    return Plan(specs, left_out, duplicates)
+    defaults = {name: ALGORITHMS.get(name).defaults for name in {spec.algo for spec in specs}}
+    kept = {spec.run_id for spec in specs}
+    return Plan(specs, left_out, duplicates,
+                origins(preset, [entry for entry in located if entry[0].run_id in kept], defaults, overrides))
 
 
 def plan_preset(name_or_path: str, sets: Sequence[str] = (), algos: Sequence[str] | None = None,
@@ -141,7 +147,7 @@ def plan_preset(name_or_path: str, sets: Sequence[str] = (), algos: Sequence[str
         mistakes, preset, unchecked = str(exc).splitlines(), exc.partial, exc.unchecked
     try:
         preset = with_overrides(preset, sets)
-        planned = plan(preset, algos=algos, envs=envs, seeds=seeds, unchecked=unchecked)
+        planned = plan(preset, algos=algos, envs=envs, seeds=seeds, unchecked=unchecked, overrides=sets)
     except SpecError as exc:
         mistakes += str(exc).splitlines()
     if mistakes:

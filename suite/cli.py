@@ -76,7 +76,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(f"{preset.name}: {len(specs)} runs -> {store.root}/{preset.name}", file=sys.stderr)
     summary = run_benchmark(specs, store, quiet=args.quiet, executor=executor, workers=args.workers,
                             ray_address=args.ray_address, run_timeout=args.run_timeout, imports=args.imports,
-                            learner_logs=args.learner_logs)
+                            learner_logs=args.learner_logs, origins=planned.origins)
     print(f"done {summary.done}, skipped (already done) {summary.skipped}, locked by another process {summary.locked}, "
           f"interrupted {summary.interrupted}, not started {summary.not_started}, failed {len(summary.failed)}, "
           f"unreadable {len(summary.unreadable)}", file=sys.stderr)

@@ -5,13 +5,14 @@ from __future__ import annotations
 import signal
 import sys
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
 from icrl_bench.suite.execution import Terminated
 from icrl_bench.suite.executors import StopFlag, make_executor
+from icrl_bench.suite.origin import RunOrigin
 from icrl_bench.suite.spec import RunSpec
 from icrl_bench.suite.store import ResultsStore, StoreWriteError
 
@@ -168,6 +169,7 @@ def run_benchmark(
     run_timeout: float | None = None,
     imports: Sequence[str] = (),
     learner_logs: Sequence[str] = (),
+    origins: Mapping[str, RunOrigin] | None = None,
 ) -> Summary:
     """Execute every spec that the store does not hold as done, with `executor` (serial | process | ray).
 
@@ -175,6 +177,7 @@ def run_benchmark(
     non-finite or exceeds `run_timeout` is recorded failed and the others go on. A run whose folder is unreadable
     (truncated, edited, another schema) is left alone and listed in `Summary.unreadable`. A store that cannot be
     written raises StoreWriteError before anything runs; one that fills up stops the benchmark (`store_error`).
+    `origins` (run id -> RunOrigin, from the plan) is recorded for each run to do that has none yet.
     """
     summary = Summary()
     store.check_writable()
@@ -187,6 +190,8 @@ def run_benchmark(
             summary.skipped += 1
         else:
             pending.append(spec)
+            if origins and spec.run_id in origins:
+                store.run(spec).record_origin(origins[spec.run_id])
     runner = make_executor(executor, workers=workers, ray_address=ray_address, run_timeout=run_timeout, imports=imports,
                            learner_logs=learner_logs)
     display = Display(len(pending), summary.skipped, runner.slots, quiet=quiet)

@@ -180,11 +180,23 @@ class Preset:
         `resolve(name, params)` fills an algorithm's defaults and rejects unknown parameters (the registry's);
         what it rejects, in every entry at once, is raised as one SpecError that says where each was written.
         """
+        return [spec for spec, _, _ in self.expand_located(algos, envs, seeds, resolve)]
+
+    def expand_located(
+        self,
+        algos: Sequence[str] | None = None,
+        envs: Sequence[str] | None = None,
+        seeds: int | None = None,
+        resolve: Any = None,
+    ) -> list[tuple[RunSpec, int, int]]:
+        """`expand`, each RunSpec with the (experiment, algorithm entry) that produced it: a run's origin, known here
+        for certain, where reading it back from a spec (`locate`) can only guess."""
         if seeds is not None and seeds > len(self.seeds):
             raise SpecError(f"--seeds {seeds}: preset `{self.name}` has {len(self.seeds)} seeds ({_listed(self.seeds)}); "
                             f"ask for at most {len(self.seeds)}, or list more seeds in the preset")
         chosen_seeds = self.seeds if seeds is None else self.seeds[:seeds]
-        specs, problems = [], []
+        specs: list[tuple[RunSpec, int, int]] = []
+        problems: list[str] = []
         for i, exp in enumerate(self.experiments):
             env_id = exp["env"]
             if envs and env_id not in envs:
@@ -201,11 +213,11 @@ class Preset:
                         problems.append(f"{self.where(i, j)}: {exc}")
                         continue
                     for seed in chosen_seeds:
-                        specs.append(RunSpec(
+                        specs.append((RunSpec(
                             benchmark=self.name, algo=name, params=resolved, env_id=env_id, seed=seed, budget=budget,
                             env_kwargs=exp.get("env_kwargs", {}), learner=exp.get("learner", "policy-iteration"),
                             learner_kwargs={**exp.get("learner_kwargs", {}), **algo.get("learner_kwargs", {})},
-                        ))
+                        ), i, j))
         if problems:
             raise SpecError("\n".join(dict.fromkeys(problems)))
         return specs

@@ -5,6 +5,7 @@
                                curve.jsonl         learning-curve rows (deep learners), appended likewise
                                status.json         running | done | failed, error, provenance, times
                                rollout.jsonl       the final policy's first eval episode (deep learners)
+                               origin.json         the preset, experiment and entry that created the run
                                checkpoint/         the algorithm's resumable state
 
 status.json carries the store's `schema` number (a run without one predates it and reads as schema 1). A run whose
@@ -30,6 +31,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from icrl_bench.suite.origin import RunOrigin
 from icrl_bench.suite.records import IterationRecord
 from icrl_bench.suite.spec import RunSpec
 
@@ -38,6 +40,8 @@ DIAGNOSTICS_FILE = "diagnostics.json"
 """An algorithm's own named numbers about its run (a JSON object of name -> number), shown above the env's
 leaderboard as the mean over seeds per configuration: e.g. how well a learned safety model fits its data."""
 _OWN_FILES = ("spec.json", "status.json", "iterations.jsonl", "curve.jsonl", "checkpoint")
+ORIGIN_FILE = "origin.json"
+"""The run's RunOrigin, written before the run starts (so, unlike the files above, it alone is no started run)."""
 """Beside the records: one row per step of the final policy's first evaluation episode (the v_x(t) figure)."""
 STORE_SCHEMA = 1
 """The layout of a run folder and its records; bumped when a change makes old runs unreadable."""
@@ -256,10 +260,25 @@ class RunDir:
 
     def write_artifact(self, name: str, text: str) -> None:
         """A file an algorithm keeps beside its records (a plain name in the run's folder, written atomically)."""
-        if Path(name).name != name or name in _OWN_FILES or name.startswith("."):
+        if Path(name).name != name or name in (*_OWN_FILES, ORIGIN_FILE) or name.startswith("."):
             raise ValueError(f"artifact name {name!r}: a plain file name, not one of the store's own "
-                             f"({', '.join(_OWN_FILES)})")
+                             f"({', '.join((*_OWN_FILES, ORIGIN_FILE))})")
         atomic_write(self.path / name, text)
+
+    def origin(self) -> RunOrigin | None:
+        """Where the run came from (None for a run created before runs recorded it)."""
+        path = self.path / ORIGIN_FILE
+        if not path.exists():
+            return None
+        try:
+            return RunOrigin.from_dict(_read_json(path))
+        except (TypeError, ValueError) as exc:
+            raise CorruptRun(f"{ORIGIN_FILE}: not a run origin ({exc})") from exc
+
+    def record_origin(self, origin: RunOrigin) -> None:
+        """Write the run's origin unless it has one: the first command that created the run made it."""
+        if not (self.path / ORIGIN_FILE).exists():
+            atomic_write(self.path / ORIGIN_FILE, json.dumps(origin.to_dict(), indent=2, sort_keys=True))
 
     def curve(self) -> list[dict[str, Any]]:
         return [_nan_for_null(row) for row in _read_jsonl(self.path / "curve.jsonl")]
@@ -278,6 +297,7 @@ class RunDir:
         try:
             spec, status, records = self.spec(), self.status(), self.records()
             self.curve()
+            self.origin()
             _read_jsonl(self.path / ROLLOUT_FILE)
         except CorruptRun as exc:
             return str(exc)

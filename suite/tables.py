@@ -17,6 +17,7 @@ from typing import Any
 import pandas as pd
 
 from icrl_bench.suite.metrics import run_metrics
+from icrl_bench.suite.origin import RunOrigin
 from icrl_bench.suite.records import IterationRecord
 from icrl_bench.suite.spec import RunSpec, digest, format_param, json_key
 from icrl_bench.suite.store import ResultsStore
@@ -133,15 +134,24 @@ def iterations_frame(store: ResultsStore, benchmark: str | None = None,
     return _ordered(frame.rename(columns={c: "lambda" + c[3:] for c in frame.columns if c == "lam" or c.startswith("lam_g")}))
 
 
+def _origin_columns(origin: RunOrigin | None) -> dict[str, Any]:
+    """`origin` (the preset entry that created the run), `origin_smoke`, `origin_reference`; None for a run created
+    before runs recorded their origin (a report then reads the marks from the preset)."""
+    if origin is None:
+        return {"origin": "", "origin_smoke": None, "origin_reference": None, "origin_reference_label": None}
+    return {"origin": origin.where, "origin_smoke": origin.smoke, "origin_reference": origin.reference,
+            "origin_reference_label": origin.reference_label}
+
+
 def runs_frame(store: ResultsStore, benchmark: str | None = None, run_ids: Collection[str] | None = None) -> pd.DataFrame:
     """One row per run: spec columns, status, error, wall time, and the metrics of `suite.metrics.run_metrics`."""
     runs = _selected(store, benchmark, run_ids)
     labels = config_labels(run.spec() for run in runs)
     rows = []
     for run in runs:
-        spec, status, records = run.spec(), run.status(), run.records()
+        spec, status, records, origin = run.spec(), run.status(), run.records(), run.origin()
         rows.append({**_spec_row(spec, records, labels), "status": run.state(), "error": status.get("error", ""),
-                     "wall_s": status.get("wall_s", math.nan),
+                     "wall_s": status.get("wall_s", math.nan), **_origin_columns(origin),
                      **run_metrics(pd.DataFrame([r.flat() for r in records]))})
     if not rows:
         return pd.DataFrame(columns=SPEC_COLUMNS + ["status"])
