@@ -3,6 +3,7 @@ reward for learners that see it as their reward, and each episode's costs for ru
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -10,6 +11,9 @@ import numpy as np
 
 from icrl_bench.baselines.multipliers import Lam, TrainingCosts, surrogate
 from icrl_bench.envs.costs import cost_of, costs_of
+
+Shaping = Callable[[np.ndarray, np.ndarray, np.ndarray], Any]
+"""A rule's `shaping(reward, cost, obs)` (see `ShapingRule`)."""
 
 
 class AccountingWrapper(gym.Wrapper):
@@ -23,6 +27,8 @@ class AccountingWrapper(gym.Wrapper):
         self.shape_reward, self.gamma = shape_reward, 0.99  # the solver sets its learner's gamma
         self.lam: Lam = 0.0
         self.rho = 0.0
+        self.shaping: Shaping | None = None  # a rule's own surrogate (`ShapingRule`), in place of eq. 8 with lam, rho
+        self.obs: Any = None  # the observation the next step is taken from (what a per-state shaping reads)
         self.steps, self.violation, self.violation_steps = 0, 0.0, 0
         self.violations = np.zeros(constraints) if constraints > 1 else None  # per constraint, where several
         self.window = [0, 0.0, 0.0]  # steps, sum of r, sum of the surrogate since the learner log last took them
@@ -33,7 +39,8 @@ class AccountingWrapper(gym.Wrapper):
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         self.episode = [1.0, 0.0, 0.0]
         self.episode_each = np.zeros_like(self.episode_each)
-        return self.env.reset(**kwargs)
+        self.obs, info = self.env.reset(**kwargs)
+        return self.obs, info
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -46,7 +53,11 @@ class AccountingWrapper(gym.Wrapper):
             each = costs_of(info)
             self.violations += each
             self.episode_each += self.episode[0] * np.asarray(each)
-        shaped = float(surrogate(float(reward), each, self.lam, self.rho))
+        if self.shaping is None:
+            shaped = float(surrogate(float(reward), each, self.lam, self.rho))
+        else:
+            shaped = float(self.shaping(np.asarray(float(reward)), np.asarray(each), np.ravel(self.obs)))
+        self.obs = obs
         self.window[0] += 1
         self.window[1] += float(reward)
         self.window[2] += shaped

@@ -146,6 +146,24 @@ class InLearnerRule(MultiplierRule, Protocol):
         ...
 
 
+class ShapingRule(MultiplierRule, Protocol):
+    """A rule whose surrogate is not eq. 8 (a barrier, a multiplier per state): every solver trains on its `shaping`
+    in place of r + lam*Relu(g) - rho/2*Relu(g)^2. Its lam and rho are still what the records keep (see the rule)."""
+
+    def shaping(self, reward: np.ndarray, cost: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """The surrogate reward of steps with task reward `reward` (shape B), violation `cost` = Relu(g) (B, or
+        B + (m,) for m constraints) taken from observations `obs` (B + (d,), the observation flattened)."""
+        ...
+
+
+def shaped(rule: MultiplierRule, reward: np.ndarray | float, cost: np.ndarray | float,
+           obs: np.ndarray) -> np.ndarray | float:
+    """The surrogate reward `rule` trains on (shapes as in `ShapingRule.shaping`): its own `shaping` where it has one,
+    else eq. 8 with its lam and rho (then `obs` is not read)."""
+    shaping = getattr(rule, "shaping", None)
+    return surrogate(reward, cost, rule.lam, rule.rho) if shaping is None else shaping(reward, cost, obs)
+
+
 def update_every(rule: MultiplierRule) -> int:
     """The rule's in-learner update period in training steps (0 for a rule that moves only between iterations)."""
     return int(getattr(rule, "update_every", 0) or 0)

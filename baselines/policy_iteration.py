@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from icrl_bench.baselines.multipliers import Lam, MultiplierRule, surrogate, update_every
+from icrl_bench.baselines.multipliers import Lam, MultiplierRule, shaped, surrogate, update_every
 from icrl_bench.baselines.solver import Evaluation
 from icrl_bench.envs.tabular import TabularModel
 from icrl_bench.suite.context import RunContext
@@ -73,8 +74,11 @@ class PolicyIterationSolver:
         several = model.n_constraints > 1
         self.train_violations: tuple[float, ...] = (0.0,) * model.n_constraints if several else ()
 
-    def _surrogate(self, lam: Lam, rho: float) -> np.ndarray:
-        return surrogate(self.model.R, self.model.cost, lam, rho)
+    def _surrogate(self, rule: MultiplierRule) -> np.ndarray:
+        """The rule's surrogate reward of every (s, a), the observation of s being its index."""
+        S, A = self.model.n_states, self.model.n_actions
+        states = np.broadcast_to(np.arange(S, dtype=float)[:, None, None], (S, A, 1))
+        return np.asarray(shaped(rule, self.model.R, self.model.cost, states), dtype=float)
 
     def train(self, rule: MultiplierRule, steps: int = 0) -> MultiplierRule:
         """Exact policy iteration on the rule's surrogate. It samples no training episodes, so a rule that moves inside
@@ -82,7 +86,7 @@ class PolicyIterationSolver:
         if update_every(rule):
             raise TypeError("the exact `policy-iteration` learner samples no training episodes, so a rule with an "
                             "in-learner update (update_every > 0) cannot move: use an outer-iteration rule")
-        self.policy = policy_iteration(self.model, self._surrogate(rule.lam, rule.rho), self.policy)
+        self.policy = policy_iteration(self.model, self._surrogate(rule), self.policy)
         violation = self.model.accumulated(self.policy, self.model.total_cost, self.horizon)
         self.train_violation += violation
         self.train_violation_steps += int(violation > 0)
@@ -93,8 +97,19 @@ class PolicyIterationSolver:
 
     def evaluate(self) -> Evaluation:
         m = self.model
-        return Evaluation.of(m.discounted(self.policy, m.R), m.accumulated_each(self.policy, m.cost, self.horizon),
-                             m.discounted_each(self.policy, m.cost))
+        ev = Evaluation.of(m.discounted(self.policy, m.R), m.accumulated_each(self.policy, m.cost, self.horizon),
+                           m.discounted_each(self.policy, m.cost))
+        return replace(ev, state_costs=self._state_costs()) if ev.violation > 0 else ev
+
+    def _state_costs(self) -> tuple[tuple[tuple[float], float | np.ndarray], ...]:
+        """E[sum_t gamma^t Relu(g_t) 1{z_t = s}] = d(s) Relu(g(s, pi(s))) of each violating state s, with d the
+        discounted state occupancy from p0 (what a per-state dual step moves on)."""
+        m, S = self.model, self.model.n_states
+        occupancy = np.linalg.solve((np.eye(S) - m.gamma * m.transitions(self.policy)).T, m.p0)
+        cost = m.cost[np.arange(S), self.policy]
+        each = occupancy.reshape(-1, *(1,) * (cost.ndim - 1)) * cost
+        return tuple(((float(s),), float(each[s]) if each.ndim == 1 else each[s].copy())
+                     for s in range(S) if np.any(each[s] > 0))
 
     def oracle(self, lam: Lam) -> dict[str, float]:
         """p* and the dual function d(lam) = max_pi R(pi, lam, 0) on the env's own (unshielded) model."""

@@ -10,6 +10,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
+from icrl_bench.baselines.accounting import Shaping
 from icrl_bench.baselines.multipliers import Lam, surrogate
 from icrl_bench.envs.costs import costs_of
 
@@ -25,6 +26,9 @@ class SurrogateReplayBuffer(ReplayBuffer):
     """
 
     costs: np.ndarray
+    shaping: Shaping | None = None
+    """A rule's own surrogate (`ShapingRule.shaping`) in place of eq. 8 with lam and rho; not pickled (the solver sets
+    it before every iteration)."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -37,6 +41,7 @@ class SurrogateReplayBuffer(ReplayBuffer):
     def __getstate__(self) -> dict[str, Any]:
         """Pickle only the filled part of the arrays (a checkpoint of a 1e6 buffer after 1e4 steps stays small)."""
         state = self.__dict__.copy()
+        state.pop("shaping", None)
         if not self.full:
             for name in self._ARRAYS:
                 if name in state:
@@ -53,10 +58,12 @@ class SurrogateReplayBuffer(ReplayBuffer):
                 state[name] = full
         self.__dict__.update(state)
 
-    def set_multipliers(self, lam: Lam, rho: float) -> None:
-        """Use these lam (one per constraint where there are several) and rho for every batch sampled from now on;
-        the first vector lam makes the buffer keep one cost per constraint."""
+    def set_multipliers(self, lam: Lam, rho: float, shaping: Shaping | None = None) -> None:
+        """Use these lam (one per constraint where there are several) and rho, or the rule's own `shaping` where it
+        has one, for every batch sampled from now on; the first vector lam makes the buffer keep one cost per
+        constraint."""
         self.lam, self.rho = (lam if isinstance(lam, tuple) else float(lam)), float(rho)
+        self.shaping = shaping
         if isinstance(lam, tuple) and self.costs.ndim == 2:
             self.costs = np.zeros((*self.costs.shape, len(lam)), dtype=np.float32)
 
@@ -79,7 +86,10 @@ class SurrogateReplayBuffer(ReplayBuffer):
         """The surrogate reward of the stored transitions at (batch_inds, env_indices), shape (n, 1)."""
         r = self.rewards[batch_inds, env_indices]
         c = self.costs[batch_inds, env_indices]
-        return surrogate(r, c, self.lam, self.rho).astype(np.float32).reshape(-1, 1)
+        if self.shaping is None:
+            return surrogate(r, c, self.lam, self.rho).astype(np.float32).reshape(-1, 1)
+        obs = self.observations[batch_inds, env_indices].reshape(len(batch_inds), -1)
+        return np.asarray(self.shaping(r, c, obs), dtype=np.float32).reshape(-1, 1)
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> ReplayBufferSamples:
         env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))

@@ -149,7 +149,7 @@ class SB3Solver:
         """Learn until the step budget (k+1)*steps is reached, from a fresh episode seeded by (seed, k); an in-learner
         rule moves every `update_every` steps of the iteration. Returns the rule as training left it."""
         self.rule = rule
-        self._set_weights(rule.lam, rule.rho)
+        self._set_weights(rule)
         if self.safety is not None and not self.safety.fitted:
             self.safety.fit(self.acc, self.seed)  # random-action steps of a learned model count as training
             if self.safety.diagnostics:
@@ -168,12 +168,14 @@ class SB3Solver:
         self.k += 1
         return self.rule
 
-    def _set_weights(self, lam: Lam, rho: float) -> None:
-        """The surrogate's weights for the training steps from now on (the reward wrapper and the replay buffer)."""
-        self.lam, self.rho = lam, rho
-        self.acc.lam, self.acc.rho = lam, rho
+    def _set_weights(self, rule: MultiplierRule) -> None:
+        """The rule's surrogate (its weights, or its own `shaping`) for the training steps from now on (the reward
+        wrapper and the replay buffer)."""
+        self.lam, self.rho = rule.lam, rule.rho
+        self.acc.lam, self.acc.rho = rule.lam, rule.rho
+        self.acc.shaping = getattr(rule, "shaping", None)
         if self.off_policy:
-            self.model.replay_buffer.set_multipliers(lam, rho)
+            self.model.replay_buffer.set_multipliers(rule.lam, rule.rho, self.acc.shaping)
 
     def update_in_learner(self) -> None:
         """One in-learner update of the rule from the training episodes ended in this window (none ended: no move)."""
@@ -181,7 +183,7 @@ class SB3Solver:
         if costs is None:
             return
         self.rule = self.rule.updated_in_learner(costs)  # type: ignore[attr-defined]  # an InLearnerRule: it has update_every
-        self._set_weights(self.rule.lam, self.rule.rho)
+        self._set_weights(self.rule)
 
     def log_curve(self) -> None:
         """Evaluate now and hand the row to the run's curve log."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 import tempfile
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -29,6 +29,11 @@ class Evaluation:
     discounted_violation: float
     violations: tuple[float, ...] = ()
     discounted_violations: tuple[float, ...] = ()
+    state_costs: tuple[tuple[Any, float | np.ndarray], ...] = field(default=(), compare=False)
+    """Where the policy violated, for rules that step per state: (the observation a violating step was taken from,
+    its gamma^t Relu(g), per constraint where there are several) weighted by 1 / episodes, one entry per violating
+    step (per violating state for an exact solver), so that the entries of a state sum to E[sum_t gamma^t Relu(g_t)
+    1{z_t = s}]. Empty where nothing violated (and in evaluations made by hand)."""
 
     @property
     def discounted_each(self) -> float | tuple[float, ...]:
