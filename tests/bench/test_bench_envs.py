@@ -2,21 +2,22 @@
 
 Each env is timed beside its unconstrained original on the same seeds and the same pre-drawn actions, so both
 sides simulate the very same trajectories and differ only by the constraint layer (tests/test_envs_continuous.py
-checks that premise). Rounds alternate raw and
-constrained (the raw round runs in pedantic's untimed setup), and rates are CPU time of this one process
-(time.process_time), so other load on the machine moves them less; the overhead is the ratio of the two medians.
+checks that premise). The sides run in interleaved rounds after a warm-up round (tests/bench/_ratio.py: raw and
+constrained back to back, in alternating order), and rates are CPU time of this one process (time.process_time), so
+other load on the machine moves them less; the overhead is the median of the per-round ratios less one, printed with
+their spread.
 """
 
 from __future__ import annotations
 
 import os
-import statistics
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import gymnasium as gym
 import pytest
+from _ratio import interleaved
 from gymnasium.envs.registration import EnvSpec
 
 from icrl_bench import envs  # noqa: F401  (registers the icrl/ ids)
@@ -44,6 +45,7 @@ class Row:
     constrained_rate: float
     overhead: float
     raw_name: str
+    spread: str
 
 
 def _spec(entry_point: str, steps: int) -> EnvSpec:
@@ -90,11 +92,12 @@ def table() -> Iterator[dict[str, Row]]:
     yield rows
     if rows:
         print(f"\nenv throughput, CPU time of one process (load average {os.getloadavg()[0]:.2f})")
-        print("| env | raw (what) | raw steps/s | constrained steps/s | layer overhead | bound |")
-        print("|---|---|---:|---:|---:|---:|")
+        print("| env | raw (what) | raw steps/s | constrained steps/s | layer overhead | bound | constrained/raw CPU "
+              "seconds (median of rounds; min, max, IQR) |")
+        print("|---|---|---:|---:|---:|---:|---|")
         for env_id, row in rows.items():
             print(f"| {env_id} | {row.raw_name} | {row.raw_rate:,.0f} | {row.constrained_rate:,.0f} | "
-                  f"{row.overhead:+.1%} | {CASES[env_id].max_overhead:.0%} |")
+                  f"{row.overhead:+.1%} | {CASES[env_id].max_overhead:.0%} | {row.spread} |")
 
 
 @pytest.mark.parametrize("env_id", list(CASES))
@@ -104,21 +107,12 @@ def test_env_throughput_raw_vs_constrained(benchmark: pytest.FixtureRequest, tab
         pytest.importorskip(case.needs)
     raw, constrained = case.raw(), case.constrained()
     actions = _actions(raw, case.steps)
-    _steps(raw, actions[: case.steps // 10])  # warm both up (first-step checks, caches)
-    _steps(constrained, actions[: case.steps // 10])
-    raw_cpu: list[float] = []
-    constrained_cpu: list[float] = []
-
-    def timed() -> None:
-        constrained_cpu.append(_steps(constrained, actions))
-
-    benchmark.pedantic(timed, setup=lambda: raw_cpu.append(_steps(raw, actions)), rounds=case.rounds, iterations=1)
-    raw_rate = case.steps / statistics.median(raw_cpu)
-    constrained_rate = case.steps / statistics.median(constrained_cpu)
-    overhead = raw_rate / constrained_rate - 1.0
-    table[env_id] = Row(raw_rate, constrained_rate, overhead, case.raw_name)
+    rounds = interleaved(benchmark, lambda: _steps(constrained, actions), lambda: _steps(raw, actions), case.rounds)
+    raw_rate, constrained_rate = case.steps / rounds.median_b, case.steps / rounds.median_a
+    overhead = rounds.ratio - 1.0
+    table[env_id] = Row(raw_rate, constrained_rate, overhead, case.raw_name, rounds.summary())
     benchmark.extra_info.update(raw_steps_per_s=raw_rate, constrained_steps_per_s=constrained_rate, overhead=overhead,
-                                steps_per_round=case.steps, rounds=case.rounds)
+                                **rounds.info("constrained_over_raw"), steps_per_round=case.steps, rounds=case.rounds)
     raw.close()
     constrained.close()
     assert overhead <= case.max_overhead, f"{env_id}: the constraint layer costs {overhead:.1%} (> {case.max_overhead:.0%})"

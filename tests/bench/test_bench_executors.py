@@ -2,7 +2,10 @@
 
 Both sides run as the real command (`icrl-bench run`, imports included). The serial side gets one BLAS
 thread, as every process worker does, so the ratio measures the parallelism alone: with the default
-two OpenBLAS threads, serial runs on this 2-core machine were about 3x slower still (43 s vs 14 s).
+two OpenBLAS threads, serial runs on this 2-core machine were about 3x slower still (43 s vs 14 s). The sides run in
+interleaved rounds after a warm-up round (tests/bench/_ratio.py: each round's serial and process sweeps back to back,
+in alternating order), and the speedup is the median of the per-round ratios, printed with its spread; one pass of
+one round each gave 1.66 and 1.69 here (issue 28 row 16).
 """
 
 from __future__ import annotations
@@ -14,8 +17,9 @@ import time
 from pathlib import Path
 
 import pytest
+from _ratio import interleaved
 
-RUNS, WORKERS = 8, 2
+RUNS, WORKERS, ROUNDS, WARMUP = 8, 2, 5, 1
 ONE_THREAD = {var: "1" for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")}
 SWEEP = f"""description = "equal runs for the executor speedup: al-rl on an 8x40 grid, about 4 s each"
 seeds = {RUNS}
@@ -42,11 +46,17 @@ def test_process_speedup_over_serial(benchmark: pytest.FixtureRequest, tmp_path:
     preset = tmp_path / "sweep.toml"
     preset.write_text(SWEEP)
     load = os.getloadavg()[0]
-    serial_s = _run(preset, tmp_path / "serial", "--executor", "serial", env=ONE_THREAD)
-    process_s = benchmark.pedantic(_run, args=(preset, tmp_path / "process", "--executor", "process",
-                                               "--workers", str(WORKERS)), rounds=1, iterations=1)
-    ratio = serial_s / process_s
-    benchmark.extra_info.update(serial_s=serial_s, process_s=process_s, speedup=ratio, runs=RUNS, workers=WORKERS,
-                                cores=os.cpu_count(), load_before=load)
-    print(f"\n{RUNS} equal runs: serial {serial_s:.2f} s, process x{WORKERS} {process_s:.2f} s, speedup {ratio:.2f} "
-          f"(target >= 1.9 on 2 idle cores, issue 13; load average before {load:.2f}, after {os.getloadavg()[0]:.2f})")
+    sweeps = iter(range(10**6))  # each sweep into a new store, so that every run is computed
+
+    def serial() -> float:
+        return _run(preset, tmp_path / f"serial{next(sweeps)}", "--executor", "serial", env=ONE_THREAD)
+
+    def process() -> float:
+        return _run(preset, tmp_path / f"process{next(sweeps)}", "--executor", "process", "--workers", str(WORKERS))
+
+    rounds = interleaved(benchmark, serial, process, ROUNDS, WARMUP)
+    benchmark.extra_info.update(**rounds.info("speedup"), runs=RUNS, workers=WORKERS, cores=os.cpu_count(),
+                                load_before=load)
+    print(f"\n{RUNS} equal runs: serial {rounds.median_a:.2f} s, process x{WORKERS} "
+          f"{rounds.median_b:.2f} s (medians), speedup {rounds.summary()} (target >= 1.9 on 2 idle cores, "
+          f"issue 13; load average before {load:.2f}, after {os.getloadavg()[0]:.2f})")

@@ -1,7 +1,8 @@
 """Steps/s of each SB3 inner learner through the suite vs the same learner bare (`model.learn`), as a ratio.
 
 Run: .venv/bin/pytest tests/bench/test_bench_learners.py --benchmark-enable -s
-Each side runs three times, alternating, and the fastest counts (the machine is shared and noisy).
+The sides run in interleaved rounds (tests/bench/_ratio.py: bare and suite back to back, in alternating order), and each
+ratio is the median of the per-round ratios, printed with its spread (the machine is shared and noisy).
 The suite side is Algorithm 1's own loop (`_outer_loop`, as every run uses it) over 2 iterations: surrogate, accounting,
 warm-started chunked learning, one evaluation episode and a checkpoint per iteration. `suite/bare` is the training
 rate with the evaluation episodes' time taken out (they are work the bare learner does not do at all);
@@ -13,6 +14,7 @@ import time
 import gymnasium as gym
 import pytest
 import torch
+from _ratio import Rounds, interleaved
 from stable_baselines3.common.monitor import Monitor
 
 from icrl_bench import envs  # noqa: F401
@@ -36,7 +38,8 @@ CASES = {
     "PPO": (PENDULUM, {"n_steps": 500, "batch_size": 100, "n_epochs": 5, "policy_kwargs": NET}),
     "DQN": ("icrl/ConstrainedHighway-v0", {"learning_starts": 50, "batch_size": 32, "policy_kwargs": NET}),
 }
-RESULTS: dict[str, dict[str, float]] = {}
+ROUNDS, WARMUP = 5, 0  # no JIT to warm up: the first round's imports and caches show in the spread
+RESULTS: dict[str, dict] = {}
 
 
 def _bare(env_id: str, learner: str, kwargs: dict, steps: int) -> float:
@@ -72,19 +75,21 @@ def test_suite_overhead(benchmark, tmp_path_factory, learner):
     if env_id not in gym.registry:
         pytest.skip("no continuous env registered")
     steps = STEPS.get(learner, 3000)
-    bare, suite, evals = [], [], []
+    evaluations: list[float] = []
 
-    def both() -> None:
-        bare.append(_bare(env_id, learner, kwargs, steps))
+    def suite() -> float:
         wall, ev = _suite(env_id, learner, kwargs, steps, tmp_path_factory.mktemp(learner))
-        suite.append(wall - ev)
-        evals.append(wall)
+        evaluations.append(ev)
+        return wall - ev
 
-    benchmark.pedantic(both, rounds=3, iterations=1)
-    row = {"bare": steps / min(bare), "suite": steps / min(suite), "suite_incl_eval": steps / min(evals)}
-    row["ratio"], row["ratio_incl_eval"] = row["suite"] / row["bare"], row["suite_incl_eval"] / row["bare"]
+    rounds = interleaved(benchmark, lambda: _bare(env_id, learner, kwargs, steps), suite, ROUNDS, WARMUP)
+    incl_eval = Rounds(rounds.a, tuple(s + e for s, e in zip(rounds.b, evaluations[-len(rounds.b):], strict=True)))
+    row = {"bare": steps / rounds.median_a, "suite": steps / rounds.median_b, "ratio": rounds.summary(),
+           "ratio_incl_eval": incl_eval.summary()}
     RESULTS[f"{learner} {env_id}"] = row
-    benchmark.extra_info.update(row)
-    print(f"\n{'learner / env':40} {'bare steps/s':>12} {'suite steps/s':>13} {'suite/bare':>10} {'incl. eval':>10}")
+    benchmark.extra_info.update(bare=row["bare"], suite=row["suite"], **rounds.info("suite_over_bare"),
+                                suite_over_bare_incl_eval=incl_eval.ratio)
+    print(f"\n{'learner / env':40} {'bare steps/s':>12} {'suite steps/s':>13} "
+          f"{'suite/bare (median of rounds; min, max, IQR)':>54} {'incl. eval':>54}")
     for name, r in RESULTS.items():
-        print(f"{name:40} {r['bare']:12.1f} {r['suite']:13.1f} {r['ratio']:10.3f} {r['ratio_incl_eval']:10.3f}")
+        print(f"{name:40} {r['bare']:12.1f} {r['suite']:13.1f} {r['ratio']:>54} {r['ratio_incl_eval']:>54}")
