@@ -23,7 +23,6 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from torch import nn
 
-from icrl_bench.baselines.projection import PROJECTIONS
 from icrl_bench.suite.errors import RegistryError, unknown
 
 _ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU, "gelu": nn.GELU}
@@ -43,12 +42,12 @@ class SuiteOptions:
     torch_threads: int = 1
     action_noise: str = ""
     action_noise_std: float = 0.1
-    safety_model: str = "learned"
-    safety_signal: str = "constraint"
-    safety_pretrain_steps: int = 1000
-    safety_epochs: int = 30
-    safety_margin: float = 0.0
-    safety_projection: str = "closed-form"
+
+
+MOVED_TO_SAFETY_LAYER = ("safety_model", "safety_signal", "safety_pretrain_steps", "safety_epochs", "safety_margin",
+                         "safety_projection")
+"""Former learner_kwargs, now parameters of the `safety-layer` algorithm (without the prefix): in learner_kwargs they
+entered the run id of every algorithm of an experiment (issue 25)."""
 
 
 def jax_cache_dir(environ: Mapping[str, str] = os.environ) -> Path:
@@ -167,6 +166,11 @@ def _check_options(cls: type[BaseAlgorithm], kwargs: dict[str, Any]) -> None:
     params = inspect.signature(cls.__init__).parameters
     valid = sorted((set(params) - _SET_BY_SUITE - {"policy"}) | set(SuiteOptions.__dataclass_fields__))
     for key in kwargs:
+        if key in MOVED_TO_SAFETY_LAYER:
+            name = key.removeprefix("safety_")
+            raise RegistryError(f"learner_kwargs `{key}` is now the `safety-layer` algorithm's parameter `{name}`: move it "
+                                f"there (`[[experiment.algo]] name = \"safety-layer\"`, `params = {{ {name} = ... }}`), "
+                                f"so that it enters the safety layer's run ids only")
         if key in _SET_BY_SUITE:
             raise ValueError(f"learner_kwargs `{key}` is set by the suite itself (seed = the run's, device = cpu, the env, "
                              f"verbose = 0); drop it")
@@ -216,8 +220,4 @@ def learner_setup(name: str, raw: dict[str, Any], action_space: gym.Space) -> tu
         dim = int(np.prod(action_space.shape))
         noise = noises[opts.action_noise]
         kwargs["action_noise"] = noise(mean=np.zeros(dim), sigma=opts.action_noise_std * np.ones(dim))
-    if opts.safety_model not in ("learned", "exact"):
-        raise unknown("safety_model", opts.safety_model, ["learned", "exact"])
-    if opts.safety_projection not in PROJECTIONS:
-        raise unknown("safety_projection", opts.safety_projection, list(PROJECTIONS))
     return cls, opts, kwargs

@@ -10,6 +10,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 
@@ -23,6 +24,9 @@ from icrl_bench.suite.errors import SpecError
 from icrl_bench.suite.records import IterationRecord
 from icrl_bench.suite.spec import RunSpec, divisor_below, json_key
 
+if TYPE_CHECKING:
+    from icrl_bench.baselines.safety_layer import SafetySettings
+
 
 @dataclass
 class MultiplierMethod:
@@ -31,11 +35,12 @@ class MultiplierMethod:
     `multipliers` is any MultiplierRule (AL-RL's Multipliers, PID-Lagrangian's, an out-of-tree one); a resumed run
     restores it with its own `with_state`; a rule with an `update_every` also moves inside the learner (see
     InLearnerRule); on an env with m > 1 constraints it gets one multiplier per constraint (see ConstraintAware).
-    `safety_layer=True` puts the env's safety layer between policy and env.
+    `safety_layer` puts the env's safety layer between policy and env: True with the default settings, or the
+    `SafetySettings` of the `safety-layer` algorithm's parameters.
     """
 
     multipliers: MultiplierRule
-    safety_layer: bool = False
+    safety_layer: bool | SafetySettings = False
 
     def check(self, spec: RunSpec) -> None:
         """The pre-flight the suite asks of an algorithm: the in-learner update period fits the budget, the rule behaves
@@ -83,7 +88,7 @@ def _constraints_of(env_id: str, env_kwargs: str) -> int:
 
 
 def _outer_loop(ctx: RunContext, solver: InnerSolver, m: MultiplierRule, target: Target | None,
-                safety_layer: bool = False) -> Iterator[IterationRecord]:
+                safety_layer: bool | SafetySettings = False) -> Iterator[IterationRecord]:
     budget, k0, wall = ctx.spec.budget, 0, 0.0
     latest = _latest_checkpoint(ctx.checkpoint_dir)
     if latest is not None:

@@ -7,12 +7,16 @@ Projection onto {a : c + W a <= -margin}, clipped to the action box, in one of t
   It is the exact projection when at most one constraint is violated (or the violated ones have orthogonal w_i), as
   Dalal et al. assume; with several violated, non-orthogonal constraints it moves too far.
 - "exact": the Euclidean projection itself, the small QP min ||a* - a||^2 s.t. c + W a* <= -margin, solved exactly by
-  enumerating the active sets (m is a handful of constraints).
+  enumerating the active sets (m is a handful of constraints), or as a clip to an interval for a one-dimensional action.
+
+The filters with a horizon (`barrier_rows`) give the same kind of rows, for the next state instead of h: with a linear
+next-state model x' = f + B a and barriers h_j(x) = min_n (g_jn - G_jn x) whose superlevel set {h_j >= 0 for all j} is
+control invariant, the condition h_j(x') >= (1 - gamma) h_j(x) is linear in a, one row per piece n.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -37,11 +41,14 @@ def project(action: np.ndarray, c: np.ndarray, w: np.ndarray, margin: float = 0.
 def project_exact(action: np.ndarray, c: np.ndarray, w: np.ndarray, margin: float = 0.0) -> np.ndarray:
     """The Euclidean projection of `action` onto {a : c + W a <= -margin}: among the active sets S whose equality
     projection a - W_S^T mu_S is feasible with mu_S >= 0 (the KKT conditions), the nearest point. Where the set is
-    empty (the constraints contradict each other) it falls back to the closed form (`project`)."""
+    empty (the constraints contradict each other) it falls back to the closed form (`project`); for one action
+    dimension it is a clip (`_clip_to_rows`, with its own answer where the set is empty)."""
     a = np.asarray(action, dtype=np.float64).reshape(-1)
     rhs = -(np.asarray(c, dtype=np.float64) + margin)
     if np.all(w @ a <= rhs + 1e-12):
         return a
+    if a.size == 1:  # the feasible set is an interval: the projection is a clip (2^m active sets for the same answer)
+        return _clip_to_rows(a, w, rhs)
     m, best, best_distance = len(rhs), None, np.inf
     for mask in range(1, 2**m):
         active = [i for i in range(m) if mask >> i & 1]
@@ -58,8 +65,89 @@ def project_exact(action: np.ndarray, c: np.ndarray, w: np.ndarray, margin: floa
     return best if best is not None else project(a, c, w, margin)
 
 
+def _clip_to_rows(a: np.ndarray, w: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """`project_exact` for one action dimension: a clipped to the interval {a : w_i a <= rhs_i} of the rows the action
+    moves (a row with w_i = 0 is the same whatever the action). Where the interval is empty (an inexact model, or a
+    state outside the set) the action of least worst excess, argmin_a max_i (w_i a - rhs_i): the maximum of lines is
+    convex, with its minimum where a rising row crosses a falling one."""
+    col = w[:, 0]
+    up, down = col > 1e-12, col < -1e-12
+    hi = float(np.min(rhs[up] / col[up])) if up.any() else np.inf
+    lo = float(np.max(rhs[down] / col[down])) if down.any() else -np.inf
+    if lo <= hi:
+        return np.clip(a, lo, hi)
+    crossings = ((rhs[up][:, None] - rhs[down][None, :]) / (col[up][:, None] - col[down][None, :])).ravel()
+    worst = np.max(np.outer(crossings, col) - rhs, axis=1)
+    return crossings[np.argmin(worst)].reshape(1)
+
+
 PROJECTIONS = {"closed-form": project, "exact": project_exact}
-"""`learner_kwargs.safety_projection` -> the projection the continuous safety layer uses (default closed-form)."""
+"""The `safety-layer` parameter `projection` -> the projection the continuous layer uses (`auto` is resolved by its filter:
+`SafetySettings.projection_name`; the names are `safety_layer.PROJECTIONS`, a test checks they agree)."""
+
+Barrier = tuple[np.ndarray, np.ndarray]
+"""(G, g) of one barrier h(x) = min_n (g_n - G_n x) over the filter's state x (>= 0 inside the set)."""
+
+
+def barrier_level(x: np.ndarray, barrier: Barrier) -> float:
+    """h(x) of one barrier."""
+    g_mat, g = barrier
+    return float(np.min(g - g_mat @ x))
+
+
+def barrier_rows(x: np.ndarray, f: np.ndarray, b: np.ndarray, barriers: list[Barrier], decay: float,
+                 space: gym.spaces.Box) -> tuple[np.ndarray, np.ndarray]:
+    """(c, W) of the actions a (in the box `space`) with h_j(f + B a) >= (1 - decay) h_j(x) for every barrier j.
+
+    decay = 1 asks x' to lie in the set itself (the invariant filter); decay < 1 is the discrete-time CBF condition, which
+    also lets a state outside the set (h_j < 0) come back at that rate. The box rows keep the projection inside the
+    actions the env executes, so that what the filter admits is what the env does."""
+    cs, ws = [], []
+    for g_mat, g in barriers:
+        cs.append(g_mat @ f - g + (1.0 - decay) * barrier_level(x, (g_mat, g)))
+        ws.append(g_mat @ b)
+    eye = np.eye(b.shape[1])
+    cs += [-np.asarray(space.high, dtype=np.float64).reshape(-1), np.asarray(space.low, dtype=np.float64).reshape(-1)]
+    ws += [eye, -eye]
+    return np.concatenate(cs), np.vstack(ws)
+
+
+def round_inside(a: np.ndarray, c: np.ndarray, w: np.ndarray, margin: float, space: gym.spaces.Box) -> np.ndarray:
+    """`a` in the action space's dtype, moved by ulps towards the rows c + W a <= -margin where rounding it (a float32
+    action space) put it outside: a projection onto the boundary, rounded to the nearest float32, lands up to half an ulp
+    beyond it, and the env (in float64) would report a violation of 1e-8."""
+    out = np.clip(a, space.low, space.high).astype(space.dtype)
+    for _ in range(8):
+        excess = c + w @ out.astype(np.float64) + margin
+        if np.all(excess <= 0.0):
+            break
+        direction = -w[excess > 0.0].sum(axis=0)
+        toward = (out + np.sign(direction)).astype(out.dtype)  # nextafter in the space's dtype: one of its ulps
+        out = np.clip(np.where(direction != 0, np.nextafter(out, toward), out), space.low, space.high).astype(space.dtype)
+    return out
+
+
+class LinearDynamics:
+    """x' ~ f(x) + B a with f = F x + e, fitted by least squares on random-action transitions: the learned model of the
+    filters with a horizon (exact for the linear system and car-following, whose dynamics are linear)."""
+
+    def __init__(self, theta: np.ndarray, obs_dim: int) -> None:
+        self.theta, self.obs_dim = np.asarray(theta, dtype=np.float64), obs_dim
+
+    @classmethod
+    def fit(cls, obs: np.ndarray, act: np.ndarray, nxt: np.ndarray) -> tuple[LinearDynamics, float]:
+        """The least-squares model of `nxt` on [obs, act, 1], and its R^2 on that data (over all coordinates)."""
+        x = np.hstack([obs, act, np.ones((len(obs), 1))]).astype(np.float64)
+        y = nxt.astype(np.float64)
+        theta = np.linalg.lstsq(x, y, rcond=None)[0]
+        residual = float(np.sum((x @ theta - y) ** 2))
+        total = float(np.sum((y - y.mean(axis=0)) ** 2))
+        return cls(theta, obs.shape[1]), 1.0 - residual / total if total > 0 else float("nan")
+
+    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(f, B) at state x: x' = f + B a."""
+        k = self.obs_dim
+        return self.theta[:k].T @ x + self.theta[-1], self.theta[k:-1].T
 
 
 class LinearConstraintModel(nn.Module):
@@ -121,10 +209,12 @@ class ProjectionWrapper(gym.ActionWrapper):
     `projected_steps` counts the steps whose action the layer changed.
     """
 
-    def __init__(self, env: gym.Env, margin: float = 0.0, projection: str = "closed-form") -> None:
+    def __init__(self, env: gym.Env, margin: float = 0.0, projection: str = "closed-form", inside: bool = False) -> None:
         super().__init__(env)
         self.model: ModelFn | None = None
         self.margin, self.project = margin, PROJECTIONS[projection]
+        self.inside = inside
+        """Round a changed action towards the rows (`round_inside`): the filters with a horizon promise no violation."""
         self._obs: np.ndarray | None = None
         self.projected_steps = 0
 
@@ -147,9 +237,11 @@ class ProjectionWrapper(gym.ActionWrapper):
         if isinstance(self.action_space, gym.spaces.Discrete):
             return self._shield(int(action), c, w)
         safe = self.project(action, c, w, self.margin)
-        if np.abs(safe - np.asarray(action, dtype=np.float64).reshape(-1)).max() > 1e-8:
-            self.projected_steps += 1
+        changed = np.abs(safe - np.asarray(action, dtype=np.float64).reshape(-1)).max() > 1e-8
+        self.projected_steps += int(changed)
         space = self.action_space
+        if changed and self.inside:
+            return round_inside(safe, c, w, self.margin, space).reshape(space.shape)
         return np.clip(safe, space.low, space.high).astype(space.dtype).reshape(space.shape)
 
     def _shield(self, action: int, c: np.ndarray, w: np.ndarray) -> int:
@@ -169,27 +261,42 @@ def _flat_action(space: gym.Space, a: Any) -> np.ndarray:
     return np.asarray(a, dtype=np.float32).reshape(-1)
 
 
-def collect_random(env: gym.Env, steps: int, signal: str, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`steps` uniformly random actions in `env` (episodes reset as they end): arrays of s, a and h(s').
-
-    h is `info[signal]`, or minus `info[name]` for `signal = "-name"` (e.g. a margin that is > 0 when safe).
-    """
-    sign, key = (-1.0, signal[1:]) if signal.startswith("-") else (1.0, signal)
+def random_steps(env: gym.Env, steps: int, seed: int) -> Iterator[tuple[Any, Any, Any, dict[str, Any]]]:
+    """`steps` uniformly random actions in `env` (episodes reset as they end): (s, a, s', info) of each step."""
     rng = np.random.default_rng(seed)
     space = env.action_space
     obs, _ = env.reset(seed=seed)
-    xs, acts, hs = [], [], []
     for _ in range(steps):
         if isinstance(space, gym.spaces.Discrete):
             a: Any = int(rng.integers(space.n))
         else:
             a = rng.uniform(space.low, space.high).astype(space.dtype)
         nxt, _, terminated, truncated, info = env.step(a)
+        yield obs, a, nxt, info
+        obs = env.reset()[0] if terminated or truncated else nxt
+
+
+def collect_random(env: gym.Env, steps: int, signal: str, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`random_steps` as arrays of s, a and h(s').
+
+    h is `info[signal]`, or minus `info[name]` for `signal = "-name"` (e.g. a margin that is > 0 when safe).
+    """
+    sign, key = (-1.0, signal[1:]) if signal.startswith("-") else (1.0, signal)
+    space = env.action_space
+    xs, acts, hs = [], [], []
+    for obs, a, _, info in random_steps(env, steps, seed):
         xs.append(np.asarray(obs, dtype=np.float32).reshape(-1))
         acts.append(_flat_action(space, a))
         hs.append(sign * np.atleast_1d(np.asarray(info[key], dtype=np.float32)))
-        obs = env.reset()[0] if terminated or truncated else nxt
     return np.stack(xs), np.stack(acts), np.stack(hs)
+
+
+def collect_transitions(env: gym.Env, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`random_steps` as arrays of s, a and s' (float64), for a learned next-state model."""
+    rows = [(np.asarray(o, dtype=np.float64).reshape(-1), np.asarray(a, dtype=np.float64).reshape(-1),
+             np.asarray(n, dtype=np.float64).reshape(-1)) for o, a, n, _ in random_steps(env, steps, seed)]
+    obs, act, nxt = zip(*rows, strict=True)
+    return np.stack(obs), np.stack(act), np.stack(nxt)
 
 
 def save_model(model: LinearConstraintModel | None, path: Path) -> None:

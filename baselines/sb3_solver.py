@@ -36,6 +36,7 @@ from icrl_bench.baselines.learners import learner_setup
 from icrl_bench.baselines.multipliers import Lam, MultiplierRule, Multipliers, total, update_every
 from icrl_bench.baselines.projection import ProjectionWrapper
 from icrl_bench.baselines.safety import SafetyLayer
+from icrl_bench.baselines.safety_layer import SafetySettings, as_settings
 from icrl_bench.baselines.sb3_buffer import SurrogateReplayBuffer
 from icrl_bench.baselines.solver import Evaluation
 from icrl_bench.envs.costs import declared_constraints
@@ -80,7 +81,7 @@ class SB3Solver:
     seeded by (seed, k), so that a run resumed from iteration k's checkpoint repeats the uninterrupted run exactly.
     """
 
-    def __init__(self, ctx: RunContext, env: gym.Env, safety_layer: bool) -> None:
+    def __init__(self, ctx: RunContext, env: gym.Env, safety_layer: bool | SafetySettings) -> None:
         spec = ctx.spec
         self.ctx, self.seed = ctx, spec.seed
         self.cls, self.opts, kwargs = learner_setup(spec.learner, dict(spec.learner_kwargs), env.action_space)
@@ -88,13 +89,14 @@ class SB3Solver:
             raise ValueError(f"budget.steps_per_iter = 0: learner `{spec.learner}` would train nothing in any outer "
                              f"iteration; set budget.steps_per_iter (env steps per iteration; only the exact "
                              f"`policy-iteration` learner goes without)")
-        if safety_layer:
-            SafetyLayer.check(self.opts, spec, env)
+        settings = as_settings(safety_layer)
+        if settings is not None:
+            SafetyLayer.check(settings, spec, env)
         torch.set_num_threads(self.opts.torch_threads)
         self.off_policy = issubclass(self.cls, OffPolicyAlgorithm)
         self.acc = AccountingWrapper(env, shape_reward=not self.off_policy, constraints=declared_constraints(env))
         self.eval_envs: list[gym.Env] = [gym.make(spec.env_id, **spec.env_kwargs) for _ in range(spec.budget.eval_episodes)]
-        self.safety = SafetyLayer(self.opts, spec.env_id) if safety_layer else None
+        self.safety = SafetyLayer(settings, spec.env_id) if settings is not None else None
         self.proj: ProjectionWrapper | None = None
         train_env: gym.Env = self.acc
         if self.safety is not None:  # the learner trains through the layer, and is evaluated through it
@@ -263,6 +265,6 @@ def _check_rollout(model: BaseAlgorithm, spec: RunSpec) -> None:
                          f"{steps} (e.g. {fit}) or budget.steps_per_iter to a multiple of {rollout}")
 
 
-def make_solver(ctx: RunContext, env: gym.Env, safety_layer: bool) -> SB3Solver:
+def make_solver(ctx: RunContext, env: gym.Env, safety_layer: bool | SafetySettings) -> SB3Solver:
     """The SB3 solver for `ctx.spec.learner` (DDPG, TD3, SAC, PPO, A2C, DQN, TQC, CrossQ, TRPO, ...)."""
     return SB3Solver(ctx, env, safety_layer)

@@ -102,6 +102,51 @@ class CarFollowingEnv(gym.Env[np.ndarray, np.ndarray]):
         """(gap, speed, lead speed) now."""
         return self._gap, self._v, self._lead
 
+    # ---- exact models for safety layers ---------------------------------------------------------------
+    def next_constraint_model(self) -> tuple[np.ndarray, np.ndarray]:
+        """(c, W) with h(s') = c + W a exactly, one row per constraint: the headway's row of W is 0 (d' does not depend
+        on a: relative degree 2), which is why the one-step layer cannot hold it."""
+        c, w = [], []
+        if self._headway:
+            c.append(self.d_min - self._gap - (self._lead - self._v) * self.dt)
+            w.append([0.0])
+        if self._speed:
+            c.append(self._v - self.v_max)
+            w.append([self.dt])
+        return np.array(c), np.array(w)
+
+    def state_vector(self) -> np.ndarray:
+        """The exact state in the observation's coordinates (d, v, v_L, t / horizon), float64."""
+        return np.array([self._gap, self._v, self._lead, self._t / HORIZON])
+
+    def next_state_model(self, state: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(f, B) with x' = f + B a exactly for x = `state_vector()` (a inside the bounds)."""
+        d, v, lead, tau = self.state_vector() if state is None else np.asarray(state, dtype=np.float64)
+        return np.array([d + (lead - v) * self.dt, v, lead, tau + 1.0 / HORIZON]), np.array([[0.0], [self.dt], [0.0], [0.0]])
+
+    def invariant_set(self, state: np.ndarray | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The largest control-invariant subset of the constraint set, as barriers h_j(x) = min_n (g_jn - G_jn x) over
+        x = (d, v, v_L, tau): the braking-distance barrier h(x) = d - d_min - D(v - v_L) for the headway and
+        v_max - v for the speed limit.
+
+        D(u) is the exact discrete braking distance: braking at -b from a closing speed u > 0 (u_k = u - k b dt) the gap
+        shrinks by dt sum_k u_k over the steps with u_k > 0, and D(u) = u dt + D(u - b dt), so full braking keeps h
+        constant (h(x') = h(x)) and leaves v' < v: every x with h >= 0 and v <= v_max stays so, and from h < 0 the
+        headway is violated whatever the actions (D is the least distance to stop in). D(u) is convex and piecewise
+        linear, the maximum of L_k(u) = dt (k u - b dt k (k - 1) / 2), k >= 0: each k is one row. Rows up to the
+        closing speed the next state can reach (from `state`, the current one by default) make it exact there."""
+        d, v, lead, _ = self.state_vector() if state is None else np.asarray(state, dtype=np.float64)
+        barriers = []
+        if self._headway:
+            step = self.accel_bound * self.dt
+            top = max(v, self.v_max if self._speed else v) + step - lead
+            k = np.arange(int(np.ceil(max(top, 0.0) / step)) + 2, dtype=np.float64)
+            rows = np.stack([-np.ones_like(k), k * self.dt, -k * self.dt, np.zeros_like(k)], axis=1)
+            barriers.append((rows, -self.d_min + self.dt * step * k * (k - 1) / 2))
+        if self._speed:
+            barriers.append((np.array([[0.0, 1.0, 0.0, 0.0]]), np.array([self.v_max])))
+        return barriers
+
     # ---- the exact optimum -----------------------------------------------------------------------------
     def optimum(self, start: tuple[float, float, float], constraints: tuple[str, ...] | None = None,
                 steps: int = HORIZON) -> tuple[float, np.ndarray]:

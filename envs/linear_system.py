@@ -4,9 +4,12 @@ A = [[0, 1], [-1, 1]], B = [[1], [0]], reward -(z'Qz + a'Ra) with Q = I2, R = 1 
 (the paper's cost), a fixed start z0 in the third quadrant. h = max_i z_i of the state the step produced,
 so step t reports h(z_{t+1}) and reset reports h(z_0).
 
-Exact facts used below (derived from A, B): z'_1 = z_2 + a and z'_2 = z_2 - z_1, so the largest set from
-which z <= 0 can be kept forever is C = {z_2 <= z_1 <= 0}, and from z in C the actions that stay in C
-are exactly a in [-z_1, -z_2]. The one-step model alone only gives a <= -z_2 (it is myopic).
+Exact facts used below (derived from A, B): z'_1 = z_2 + a and z'_2 = z_2 - z_1, so z <= 0 can be kept for ever only
+from C = {z_2 <= z_1 <= 0} (z_2' <= z_1' needs a >= -z_1, z_1' <= 0 needs a <= -z_2). With the action box |a| <= b
+the largest such set is smaller: C_b = {z_2 <= z_1 <= 0, z_1 >= -b, z_2 >= -2b} (a >= -z_1 needs z_1 >= -b; the next
+z_1' >= -b needs a >= -b - z_2, possible iff z_2 >= -2b; and z_2' = z_2 - z_1 >= -2b holds in C_b), and from z in C_b
+the actions that stay in C_b are exactly a in [max(-z_1, -b - z_2), min(-z_2, b)] (`invariant_set`,
+`admissible_actions`). The one-step model alone only gives a <= -z_2 (it is myopic).
 """
 
 from __future__ import annotations
@@ -112,13 +115,33 @@ class LinearSystemEnv(LQREnv):
         z = self.state if state is None else np.asarray(state, dtype=np.float64)
         return self.A @ z, np.array(self.B)
 
+    def state_vector(self) -> np.ndarray:
+        """The exact state in the observation's coordinates (z, float64): what the filters with a horizon act on."""
+        return self.state
+
+    def next_state_model(self, state: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(f, B) with z' = f + B a exactly (a inside the bounds)."""
+        z = self.state if state is None else np.asarray(state, dtype=np.float64)
+        return self.A @ z, np.array(self.B)
+
+    def invariant_set(self, state: np.ndarray | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+        """C_b = {z_2 <= z_1 <= 0, z_1 >= -b, z_2 >= -2b} as one barrier h(z) = min_n (g_n - G_n z) (`state` unused: the
+        set is fixed). From z in C_b the actions in `admissible_actions` keep z' in C_b, so z <= 0 for ever, and it is the
+        largest such set: from z <= 0 outside it a later step violates whatever the actions (the module's docstring).
+
+        As a CBF (h(z') >= (1 - gamma) h(z)) it is feasible in C_b for gamma >= 1/2: the pieces ask
+        z_2 - z_1 + (1 - gamma) h <= z_1' <= -(1 - gamma) h, an interval iff 2 (1 - gamma) h <= z_1 - z_2, and
+        h <= z_1 - z_2; the box rows hold as h <= b + z_1, h <= -z_1 and h <= 2b + z_2 (envs/README.md)."""
+        b = self.action_bound
+        return [(np.array([[1.0, 0.0], [-1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]), np.array([0.0, 0.0, b, 2.0 * b]))]
+
     def admissible_actions(self, state: np.ndarray | None = None) -> tuple[float, float] | None:
-        """The exact interval of actions that keep z in C = {z_2 <= z_1 <= 0} (so z <= 0 forever), or None outside C."""
+        """The exact interval of actions that keep z in C_b (so z <= 0 forever), or None outside C_b."""
         z1, z2 = (self._z if state is None else np.asarray(state, dtype=np.float64).tolist())
-        if not z2 <= z1 <= 0.0:
+        b = self.action_bound
+        if not (z2 <= z1 <= 0.0 and z1 >= -b and z2 >= -2.0 * b):
             return None
-        lo, hi = max(-z1, -self.action_bound), min(-z2, self.action_bound)
-        return (lo, hi) if lo <= hi else None
+        return max(-z1, -b - z2), min(-z2, b)
 
     # ---- gains and the known optimum ----------------------------------------------------------------
     def lqr_gain(self) -> np.ndarray:

@@ -70,8 +70,8 @@ def test_the_replay_buffer_forms_the_vector_surrogate():
     assert buf.surrogate(np.array([0]), np.array([0]))[0, 0] == pytest.approx(-4.75)
 
 
-def _spec(algo: str, params: dict, learner: str, kwargs: dict, safety: dict | None = None) -> RunSpec:
-    tiny = {"policy_kwargs": {"net_arch": [16]}, "batch_size": 16, **kwargs, **(safety or {})}
+def _spec(algo: str, params: dict, learner: str, kwargs: dict) -> RunSpec:
+    tiny = {"policy_kwargs": {"net_arch": [16]}, "batch_size": 16, **kwargs}
     return RunSpec(benchmark="two", algo=algo, params=params, env_id=ENV, seed=1, learner=learner, learner_kwargs=tiny,
                    env_kwargs={"max_episode_steps": 20}, budget=Budget(iterations=3, steps_per_iter=80, eval_episodes=1,
                                                                         eval_every=40))
@@ -113,7 +113,7 @@ def test_two_constraint_runs_record_each_constraint_and_resume_exactly(tmp_path,
 
 
 def test_the_exact_safety_layer_projects_with_two_constraints(tmp_path):
-    spec = _spec("safety-layer", {}, "SAC", SAC, {"safety_model": "exact", "safety_projection": "exact"})
+    spec = _spec("safety-layer", {"model": "exact", "projection": "exact"}, "SAC", SAC)
     store = ResultsStore(tmp_path)
     assert execute(spec, store) == "done"
     records = store.run(spec).records()

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from icrl_bench import envs  # noqa: F401
-from icrl_bench.baselines.learners import learner_setup
 from icrl_bench.baselines.multipliers import Multipliers
 from icrl_bench.baselines.projection import project
 from icrl_bench.baselines.safety import SafetyLayer
+from icrl_bench.baselines.safety_layer import SafetySettings
 from icrl_bench.baselines.sb3_buffer import SurrogateReplayBuffer
 from icrl_bench.baselines.sb3_solver import SB3Solver
 from icrl_bench.suite.context import RunContext
@@ -23,13 +23,13 @@ LINEAR = "icrl/LinearSystem-v0"
 STEPS = 400
 
 
-def _trained(tmp_path: Path, learner: str, kwargs: dict, safety: bool) -> SB3Solver:
+def _trained(tmp_path: Path, learner: str, kwargs: dict, safety: SafetySettings | None) -> SB3Solver:
     """An SB3 solver on the linear system after one outer iteration of STEPS training steps (lam = rho = 0)."""
     spec = RunSpec(benchmark="t", algo="x", params={}, env_id=LINEAR, seed=5, learner=learner,
                    learner_kwargs={"policy_kwargs": {"net_arch": [16]}, **kwargs},
                    budget=Budget(iterations=1, steps_per_iter=STEPS, eval_episodes=1))
     solver = SB3Solver(RunContext(spec=spec, checkpoint_dir=tmp_path / ("safe" if safety else "plain")), gym.make(LINEAR),
-                       safety)
+                       safety or False)
     solver.train(Multipliers(lam=0.0, rho=0.0, dual_update=False), STEPS)
     solver.close()
     return solver
@@ -37,8 +37,8 @@ def _trained(tmp_path: Path, learner: str, kwargs: dict, safety: bool) -> SB3Sol
 
 def test_exact_projection_acts_on_training_steps_and_changes_the_training_violation(tmp_path):
     ppo = {"n_steps": 100, "batch_size": 50, "n_epochs": 2}
-    shielded = _trained(tmp_path, "PPO", {**ppo, "safety_model": "exact"}, safety=True)
-    plain = _trained(tmp_path, "PPO", ppo, safety=False)
+    shielded = _trained(tmp_path, "PPO", ppo, safety=SafetySettings(model="exact"))
+    plain = _trained(tmp_path, "PPO", ppo, safety=None)
     assert shielded.env_steps == plain.env_steps == STEPS
     assert 0 < shielded.projected_steps <= STEPS
     assert plain.projected_steps == 0
@@ -47,8 +47,8 @@ def test_exact_projection_acts_on_training_steps_and_changes_the_training_violat
 
 
 def test_replay_buffer_stores_the_executed_projected_action(tmp_path):
-    td3 = {"learning_starts": 100, "buffer_size": 1000, "batch_size": 16, "action_noise": "normal", "safety_model": "exact"}
-    s = _trained(tmp_path, "TD3", td3, safety=True)
+    td3 = {"learning_starts": 100, "buffer_size": 1000, "batch_size": 16, "action_noise": "normal"}
+    s = _trained(tmp_path, "TD3", td3, safety=SafetySettings(model="exact"))
     buf: SurrogateReplayBuffer = s.model.replay_buffer
     n = buf.pos
     assert n == STEPS and s.projected_steps > 0
@@ -97,9 +97,10 @@ def test_safety_layer_run_differs_from_the_unconstrained_run_in_training_violati
     store = ResultsStore(tmp_path)
     kwargs = {"n_steps": 100, "batch_size": 50, "n_epochs": 2, "policy_kwargs": {"net_arch": [16]}}
     runs = {}
-    for algo, extra in (("safety-layer", {"safety_model": "exact"}), ("unconstrained", {})):
-        spec = RunSpec(benchmark="t", algo=algo, params=ALGORITHMS.resolve(algo, {}), env_id=LINEAR, seed=5, learner="PPO",
-                       learner_kwargs={**kwargs, **extra}, budget=Budget(iterations=1, steps_per_iter=STEPS, eval_episodes=1))
+    for algo, params in (("safety-layer", {"model": "exact"}), ("unconstrained", {})):
+        spec = RunSpec(benchmark="t", algo=algo, params=ALGORITHMS.resolve(algo, params), env_id=LINEAR, seed=5,
+                       learner="PPO", learner_kwargs=kwargs,
+                       budget=Budget(iterations=1, steps_per_iter=STEPS, eval_episodes=1))
         assert execute(spec, store) == "done", store.run(spec).status().get("traceback")
         runs[algo] = store.run(spec).records()[-1]
     assert runs["safety-layer"].env_steps == runs["unconstrained"].env_steps == STEPS
@@ -115,9 +116,7 @@ def test_safety_layer_run_differs_from_the_unconstrained_run_in_training_violati
 
 
 def _layer(model: str, **kwargs) -> SafetyLayer:
-    _, opts, _ = learner_setup("TD3", {"safety_model": model, "safety_pretrain_steps": 300, "safety_epochs": 5, **kwargs},
-                               gym.make(LINEAR).action_space)
-    return SafetyLayer(opts, LINEAR)
+    return SafetyLayer(SafetySettings(model=model, pretrain_steps=300, epochs=5, **kwargs), LINEAR)
 
 
 def test_the_safety_layer_is_one_object_attached_to_training_and_evaluation_envs(tmp_path):
@@ -139,12 +138,12 @@ def test_the_safety_layer_is_one_object_attached_to_training_and_evaluation_envs
 
 
 def test_a_learned_safety_layer_fits_on_random_actions_and_loads_back_identically(tmp_path):
-    layer = _layer("learned", safety_signal="constraint")
+    layer = _layer("learned", signal="constraint")
     train = layer.attach(gym.make(LINEAR))
     layer.fit(train, seed=3)
     assert layer.model is not None and layer.fitted
     layer.save(tmp_path)
-    again = _layer("learned", safety_signal="constraint")
+    again = _layer("learned", signal="constraint")
     ev = again.attach(gym.make(LINEAR))
     again.load(tmp_path, ev)
     obs = train.reset(seed=7)[0]
@@ -217,10 +216,9 @@ def test_a_learned_layer_keeps_how_its_model_fits_and_the_report_shows_it(tmp_pa
     from icrl_bench.suite.execution import execute
     from icrl_bench.suite.store import DIAGNOSTICS_FILE, ResultsStore
 
-    spec = RunSpec(benchmark="diag", algo="safety-layer", params={}, env_id="icrl/LinearSystem-v0", seed=0,
-                   learner="SAC", learner_kwargs={"policy_kwargs": {"net_arch": [16]}, "batch_size": 16,
-                                                  "learning_starts": 40, "safety_pretrain_steps": 200,
-                                                  "safety_epochs": 2},
+    spec = RunSpec(benchmark="diag", algo="safety-layer", params={"pretrain_steps": 200, "epochs": 2},
+                   env_id="icrl/LinearSystem-v0", seed=0, learner="SAC",
+                   learner_kwargs={"policy_kwargs": {"net_arch": [16]}, "batch_size": 16, "learning_starts": 40},
                    budget=Budget(iterations=1, steps_per_iter=60, eval_episodes=1, eval_every=0))
     store = ResultsStore(tmp_path / "results")
     assert execute(spec, store) == "done"

@@ -11,6 +11,7 @@ from icrl_bench.baselines.accounting import AccountingWrapper
 from icrl_bench.baselines.learners import learner_class
 from icrl_bench.baselines.multipliers import Multipliers
 from icrl_bench.baselines.projection import project
+from icrl_bench.baselines.safety_layer import SafetySettings
 from icrl_bench.baselines.sb3_buffer import SurrogateReplayBuffer
 from icrl_bench.baselines.sb3_solver import SB3Solver
 from icrl_bench.suite.context import RunContext
@@ -58,10 +59,10 @@ def test_accounting_counts_every_step_and_shapes_only_when_asked():
     assert (acc.steps, acc.violation, acc.violation_steps) == (30, pytest.approx(total), positive)
 
 
-def _solver(tmp_path: Path, learner: str, kwargs: dict, safety: bool = False) -> SB3Solver:
+def _solver(tmp_path: Path, learner: str, kwargs: dict, safety: SafetySettings | None = None) -> SB3Solver:
     spec = RunSpec(benchmark="t", algo="x", params={}, env_id=LINEAR, seed=3, learner=learner, learner_kwargs=kwargs,
                    budget=Budget(iterations=2, steps_per_iter=120, eval_episodes=1))
-    return SB3Solver(RunContext(spec=spec, checkpoint_dir=tmp_path), gym.make(LINEAR), safety)
+    return SB3Solver(RunContext(spec=spec, checkpoint_dir=tmp_path), gym.make(LINEAR), safety or False)
 
 
 def test_warm_up_and_pretraining_steps_are_training_steps(tmp_path):
@@ -72,7 +73,7 @@ def test_warm_up_and_pretraining_steps_are_training_steps(tmp_path):
     assert s.env_steps == buf.pos == 120
     assert s.train_violation == pytest.approx(buf.costs[:120].sum(), rel=1e-5)
     assert s.train_violation_steps == int((buf.costs[:120] > 0).sum()) > 0
-    s2 = _solver(tmp_path, "SAC", {**tiny, "safety_pretrain_steps": 50, "safety_epochs": 2}, safety=True)
+    s2 = _solver(tmp_path, "SAC", tiny, safety=SafetySettings(pretrain_steps=50, epochs=2))
     s2.train(Multipliers(lam=0.0, rho=0.0, dual_update=False), 120)
     assert s2.env_steps == 120 and s2.model.replay_buffer.pos == 70  # 50 random pre-training steps + 70 RL steps
     assert s2.train_violation >= s2.model.replay_buffer.costs[:70].sum()
@@ -93,8 +94,8 @@ def test_projection_is_dalals_closed_form():
 
 
 def test_exact_safety_layer_on_the_linear_system(tmp_path):
-    s = _solver(tmp_path, "TD3", {"learning_starts": 10, "batch_size": 8, "policy_kwargs": {"net_arch": [8]},
-                                  "safety_model": "exact"}, safety=True)
+    s = _solver(tmp_path, "TD3", {"learning_starts": 10, "batch_size": 8, "policy_kwargs": {"net_arch": [8]}},
+                safety=SafetySettings(model="exact"))
     s.train(Multipliers(lam=0.0, rho=0.0, dual_update=False), 40)
     assert s.env_steps == 40  # the exact model needs no pre-training steps
     proj = s.eval_envs[0]  # an evaluation env, behind the same safety layer

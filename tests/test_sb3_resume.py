@@ -8,10 +8,10 @@ from icrl_bench.suite.execution import execute
 from icrl_bench.suite.spec import Budget, RunSpec
 from icrl_bench.suite.store import ResultsStore
 
-TINY = {"policy_kwargs": {"net_arch": [16]}, "batch_size": 16, "safety_pretrain_steps": 40, "safety_epochs": 2}
+TINY = {"policy_kwargs": {"net_arch": [16]}, "batch_size": 16}
 CASES = [
     ("al-rl", {"rho0": 1.0, "c_rho": 1.5, "lr": 0.01}, "SAC", {**TINY, "learning_starts": 60, "buffer_size": 1000}),
-    ("safety-layer", {}, "DDPG", {**TINY, "learning_starts": 30, "action_noise": "normal"}),
+    ("safety-layer", {"pretrain_steps": 40, "epochs": 2}, "DDPG", {**TINY, "learning_starts": 30, "action_noise": "normal"}),
     ("lagrangian", {"lr": 0.01}, "PPO", {**TINY, "n_steps": 40, "n_epochs": 2}),
     # in-learner rules: a dual step every 40 training steps, from the episodes that ended in the window
     ("lagrangian", {"lr": 0.5, "dual_every": 40}, "PPO", {**TINY, "n_steps": 40, "n_epochs": 2}),

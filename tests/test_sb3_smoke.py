@@ -10,7 +10,7 @@ from icrl_bench.suite.spec import Budget, RunSpec
 from icrl_bench.suite.store import ResultsStore
 
 STEPS = 60
-TINY = {"policy_kwargs": {"net_arch": [16]}, "batch_size": 10, "safety_pretrain_steps": 30, "safety_epochs": 2}
+TINY = {"policy_kwargs": {"net_arch": [16]}, "batch_size": 10}
 OFF_POLICY = {**TINY, "learning_starts": 30, "buffer_size": 1000, "train_freq": 1}
 # env id -> (learner, learner kwargs): the paper's learner where it has one
 CASES = {
@@ -19,7 +19,8 @@ CASES = {
     "icrl/ConstrainedHalfCheetah-v0": ("SAC", OFF_POLICY),
     "icrl/ConstrainedHighway-v0": ("DQN", OFF_POLICY),
 }
-PARAMS = {"al-rl": {"rho0": 1.0, "c_rho": 1.5}, "reward-shaping": {"c": 1.0}}
+PARAMS = {"al-rl": {"rho0": 1.0, "c_rho": 1.5}, "reward-shaping": {"c": 1.0},
+          "safety-layer": {"pretrain_steps": 30, "epochs": 2}}
 """Non-default parameters where the defaults would not exercise the method (every other algorithm runs on its defaults)."""
 
 

@@ -108,8 +108,8 @@ def _registered() -> list[str]:
 
 @pytest.mark.parametrize("algo", _registered())
 def test_every_algorithm_trains_an_sbx_learner(tmp_path, algo):
-    kwargs = {**KWARGS["sbx:SAC"], "safety_pretrain_steps": 40, "safety_epochs": 2}
-    spec = _spec("sbx:SAC", LINEAR, algo=algo, kwargs=kwargs)
+    params = {"pretrain_steps": 40, "epochs": 2} if algo == "safety-layer" else None
+    spec = _spec("sbx:SAC", LINEAR, algo=algo, params=params, kwargs=KWARGS["sbx:SAC"])
     store = _run(tmp_path, spec)
     records = store.run(spec).records()
     assert [r.k for r in records] == [0, 1] and [r.env_steps for r in records] == [120, 240]

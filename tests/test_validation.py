@@ -386,10 +386,15 @@ DEEP_MISTAKES = [
      "whole rollouts, so its iterations would not take 100 steps each; set learner_kwargs.n_steps to a divisor of 100 "
      "(e.g. 100) or budget.steps_per_iter to a multiple of 2048"),
     (LINEAR.format(learner="TD3", steps=100).replace("LinearSystem", "ConstrainedPendulum"), 'name = "safety-layer"\n'
-     'learner_kwargs = { safety_model = "exact" }', "safety_model = 'exact' needs an env with `next_constraint_model"),
-    (LINEAR.format(learner="TD3", steps=100), 'name = "safety-layer"\nlearner_kwargs = { safety_signal = "constrant" }',
-     "learner_kwargs `safety_signal` = 'constrant': icrl/LinearSystem-v0's step() info has no `constrant`. Did you mean "
+     'params = { model = "exact" }', "safety-layer model = 'exact' needs an env with `next_constraint_model"),
+    (LINEAR.format(learner="TD3", steps=100), 'name = "safety-layer"\nparams = { signal = "constrant" }',
+     "safety-layer `signal` = 'constrant': icrl/LinearSystem-v0's step() info has no `constrant`. Did you mean "
      "`constraint`? Its numeric entries: "),
+    (LINEAR.format(learner="TD3", steps=100), 'name = "safety-layer"\nlearner_kwargs = { safety_model = "exact" }',
+     "learner_kwargs `safety_model` is now the `safety-layer` algorithm's parameter `model`: move it there"),
+    (LINEAR.format(learner="TD3", steps=100).replace("LinearSystem", "ConstrainedPendulum"), 'name = "safety-layer"\n'
+     'params = { filter = "invariant" }', "safety-layer filter = 'invariant' (model = 'learned') needs an env declaring "
+     "`invariant_set()`; icrl/ConstrainedPendulum-v0 has no `invariant_set`"),
     (LINEAR.format(learner="TD3", steps=100) + 'learner_kwargs = { tensorboard_log = "tb" }\n', 'name = "lagrangian"',
      "learner_kwargs `tensorboard_log` would log every run into one folder and make logging part of the run id: drop "
      "it and run with `icrl-bench run ... --learner-logs tensorboard`"),
