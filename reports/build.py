@@ -11,7 +11,7 @@ from pathlib import Path
 import pandas as pd
 
 from icrl_bench.reports import aggregate
-from icrl_bench.reports.claims import CLAIM_COLUMNS, claim_rows, claims_frame, conclusive_envs
+from icrl_bench.reports.claims import CLAIM_COLUMNS, EFFECT_SIZES, POWER, claim_rows, claims_frame, conclusive_envs
 from icrl_bench.reports.data import curves_frame, diagnostics_columns, rollouts_frame, total_env_steps
 from icrl_bench.reports.figures import (
     Figure,
@@ -31,6 +31,8 @@ from icrl_bench.reports.selection import STALE, Selection, mark_stale, preset_se
 from icrl_bench.reports.smoke import smoke_run_ids
 from icrl_bench.reports.stats import POI_REPS, REPS, SEED
 from icrl_bench.suite.errors import SpecError, SuiteError
+from icrl_bench.suite.hypotheses import Hypothesis
+from icrl_bench.suite.spec import load_preset, preset_names
 from icrl_bench.suite.store import ResultsStore, atomic_write
 from icrl_bench.suite.tables import iterations_frame, runs_frame
 
@@ -86,24 +88,6 @@ METHOD = [
                               f"U statistic / (n_X n_Y), averaged over the tasks where both ran, with X each "
                               f"configuration and Y the runs of the preset's `reference` pooled per task (no table "
                               f"when the preset names none; {POI_REPS:,} resamples)."),
-    ("claims", "computed from the runs, per benchmark and env, never written by hand. Convergence counts a censored "
-               "run as K; lower convergence and training violation are better. C1, C2: Kendall's τ-b between ρ0 and the "
-               "metric over every run of an AL-RL ρ0 grid (the other parameters equal), the Lagrangian with the same λ0 "
-               "and lr counting as ρ0 = 0; τ < 0 is the claim; 95 % percentile interval from resampling runs within "
-               f"each ρ0 ({REPS:,} resamples, seeded {SEED}). C3: P(final return of the best smaller ρ0 by mean > the "
-               "largest ρ0's) (the best is picked on the same runs, which favours the claim), the best among the smaller "
-               "ρ0 whose final policies meet the constraint in every seed where some do; not applicable where only the "
-               "largest ρ0's do (a return bought by violating tests nothing). C4: each AL-RL (ρ0, λ0) "
-               "against the Lagrangian started at λ0 − ρ0/2 with the same lr (the same method on 0/1 costs at c_rho = "
-               "1). C5: each AL-RL configuration against reward shaping at its best c: the best mean final return "
-               "among the c whose final policies meet the constraint in every seed (the least mean final violation "
-               "when none does). C3-C5: probability of improvement (rliable) with its stratified-bootstrap interval "
-               f"({POI_REPS:,} resamples). Verdict: supported when the interval lies on the claim's side of the null "
-               "(τ below 0, P above 0.5), contradicted when on the other side, \"contradicted (no difference)\" when "
-               "every resample ties, inconclusive at N seeds (the fewest of the compared configurations) when it "
-               "straddles the null; not applicable when the configurations are missing; no verdict from smoke runs or "
-               "from fewer than 2 seeds. A convergence claim whose runs all are censored (none converged within K) is "
-               "\"inconclusive (every run censored at K)\": an equal K is a bound, not a measurement."),
     ("smoke run", "a preset experiment marked `smoke = true`: a budget-limited run that shows the suite works; its "
                   "env section is marked, listed last, and no claim is judged from it."),
     ("order", "within a benchmark, exact solvers first, then envs with a supported or contradicted claim, then the "
@@ -113,6 +97,90 @@ METHOD = [
                 "(when none does, the half with the least final violation), so the unconstrained scale hides nothing. "
                 "PNGs are saved in figures/ beside this page and embedded in index.html."),
 ]
+
+
+_KIND_METHOD = {
+    "trend": f"a trend: Kendall's τ-b between the varied parameter and the metric over every run of a family (the "
+             f"configurations of one algorithm that differ only in it, the joining algorithm's configuration with the "
+             f"same other parameters at its level); the hypothesis's direction is its side of 0; 95 % percentile interval "
+             f"from resampling runs within each level ({REPS:,} resamples, seeded {SEED})",
+    "too-large": "too-large: P(the metric of the best smaller level, by mean, is better than the largest level's) (the "
+                 "best is picked on the same runs, which favours the hypothesis), the best among the smaller levels whose "
+                 "final policies meet the constraint in every seed where some do; not applicable where only the largest "
+                 "level's do (a return bought by violating tests nothing)",
+    "pairwise": "pairwise: each configuration of side a against side b: each of b's configurations, the one matched to it "
+                "by the declared rule (a's parameters less those named, each matched one computed from a's), or b's best "
+                "(the best mean final return among the configurations whose final policies meet the constraint in every "
+                "seed, the least mean final violation when none does)",
+}
+"""How each kind of hypothesis is judged, as the METHOD line on claims says it."""
+
+
+def _claims_method(hypotheses: Sequence[Hypothesis]) -> tuple[str, str]:
+    """The METHOD line on claims: the hypotheses the report's presets declare, how each kind is judged, the verdicts."""
+    if not hypotheses:
+        return ("claims", "no preset of this report declares hypotheses (`[[hypothesis]]` tables), so no claim is judged.")
+    kinds = list(dict.fromkeys(h.kind for h in hypotheses))
+    declared = "; ".join(f"{h.id} ({h.kind}): {h.describe()}" for h in hypotheses)
+    how = ". ".join(_KIND_METHOD[k][0].upper() + _KIND_METHOD[k][1:] for k in kinds)
+    poi = "" if kinds == ["trend"] else (f" Too-large and pairwise: probability of improvement (rliable) with its "
+                                         f"stratified-bootstrap interval ({POI_REPS:,} resamples).")
+    sizes = ", ".join(f"{limit:g} {name}" for name, limit in EFFECT_SIZES)
+    return ("claims", f"the hypotheses each preset declares (`[[hypothesis]]` tables), judged from the runs per benchmark "
+                      f"and env, within each learner, budget and kwargs, never written by hand. Declared: {declared}. "
+                      f"Convergence counts a censored run as K; lower convergence and training violation are better, a "
+                      f"higher final return. {how}.{poi} Verdict: supported when the interval lies on the hypothesis's "
+                      f"side of the null (τ: its direction's side of 0; P: above 0.5), contradicted when on the other "
+                      f"side, \"contradicted (no difference)\" when every resample ties, inconclusive at N seeds (the "
+                      f"fewest of the compared configurations) when it straddles the null; not applicable when the "
+                      f"configurations are missing; no verdict from smoke runs or from fewer than 2 seeds. A convergence "
+                      f"claim whose runs all are censored (none converged within K) is \"inconclusive (every run "
+                      f"censored at K)\": an equal K is a bound, not a measurement. An inconclusive verdict says what its "
+                      f"interval rules out as an effect size on the probability-of-superiority scale (P; (1 ∓ τ)/2 for a "
+                      f"trend: the chance that two runs at different levels are ordered as the hypothesis says), by "
+                      f"Vargha and Delaney's bounds on |P − 0.5| ({sizes}), and the seeds per configuration that would "
+                      f"decide it {POWER:.0%} of the time were the observed effect the true one: n' = n ((z_0.975 + "
+                      f"z_{POWER:g}) / z_0.975 · h / |effect|)², h the interval's half on the null's side, read as 1.96 "
+                      f"standard errors that shrink as 1/√n.")
+
+
+def method(hypotheses: Sequence[Hypothesis]) -> list[tuple[str, str]]:
+    """The report's METHOD lines, the one on claims made from the hypotheses its presets declare."""
+    at = next(i for i, (name, _) in enumerate(METHOD) if name == "smoke run")
+    return [*METHOD[:at], _claims_method(hypotheses), *METHOD[at:]]
+
+
+def _hypotheses(benchmark: str | None, selection: Selection | None,
+                benchmarks: Sequence[str]) -> dict[str, tuple[Hypothesis, ...]]:
+    """Each benchmark's declared hypotheses: the selected preset's, or a shipped preset's of that name when the report
+    covers the whole store (a benchmark of no shipped preset declares none)."""
+    if selection is not None and benchmark is not None:
+        return {selection.benchmark: load_preset(benchmark).hypotheses}
+    return {bench: load_preset(bench).hypotheses for bench in benchmarks if bench in preset_names()}
+
+
+def _distinct(declared: dict[str, tuple[Hypothesis, ...]]) -> list[Hypothesis]:
+    """Every benchmark's hypotheses, each declaration once (presets sharing a fragment declare the same ones)."""
+    out: list[Hypothesis] = []
+    for h in (h for hyps in declared.values() for h in hyps):
+        out += [] if h in out else [h]
+    return out
+
+
+def _claims_table(verdicts: pd.DataFrame) -> Table:
+    """A benchmark's claims table, less the what-it-rules-out column where no verdict is inconclusive."""
+    return Table(CLAIM_COLUMNS, claim_rows(verdicts)).without_empty_columns()
+
+
+def _smoke(store: ResultsStore, runs: pd.DataFrame, preset: str | None) -> pd.Series:
+    """Each run's smoke mark: its recorded origin's (`origin_smoke`), else, for a run created before runs recorded their
+    origin, its preset experiment's (`smoke_run_ids`)."""
+    recorded = runs.origin_smoke if "origin_smoke" in runs else pd.Series(None, index=runs.index, dtype=object)
+    unknown = recorded.isna()
+    if not unknown.any():
+        return recorded.astype(bool)
+    ids = set().union(*(smoke_run_ids(store, b, preset) for b in runs.benchmark[unknown].unique()))
+    return recorded.where(~unknown, runs.run_id.isin(ids)).astype(bool)
 
 
 def _slug(text: str, taken: set[str]) -> str:
@@ -212,9 +280,10 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, a
         runs, iters = mark_stale(runs, selection.run_ids), mark_stale(iters, selection.run_ids)
     steps = total_env_steps(iters)
     runs = runs.assign(total_env_steps=runs.run_id.map(steps))
-    smoke = set().union(*(smoke_run_ids(store, b, benchmark if selection else None) for b in runs.benchmark.unique()))
-    runs = diagnostics_columns(store, runs.assign(smoke=runs.run_id.isin(smoke)), name)
-    verdicts = claims_frame(runs)
+    runs = diagnostics_columns(store, runs.assign(smoke=_smoke(store, runs, benchmark if selection else None)), name)
+    declared = _hypotheses(benchmark, selection, runs.benchmark.unique())
+    verdicts = pd.concat([claims_frame(runs[runs.benchmark == b], declared.get(b, ())) for b in runs.benchmark.unique()],
+                         ignore_index=True)
     board = leaderboard(runs)
     curves, rollouts = curves_frame(store, runs, name), rollouts_frame(store, runs, name)
     # no aggregate from envs without a target (convergence undefined) or from budget-limited smoke runs
@@ -252,7 +321,7 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, a
             improvements=Table(aggregate.IMPROVEMENT_COLUMNS,
                                aggregate.improvement_rows(improvements[improvements.benchmark == bench]
                                                           if len(improvements) else improvements)),
-            figures=extra, claims=Table(CLAIM_COLUMNS, claim_rows(bench_verdicts)),
+            figures=extra, claims=_claims_table(bench_verdicts), hypotheses=len(declared.get(bench, ())),
             reference=references.get(bench, (frozenset(), ""))[1]))
     me = report_provenance()
     flags = (["--benchmark", benchmark] if benchmark else []) + (["--all-runs"] if all_runs else [])
@@ -262,7 +331,7 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, a
                        f"commit {me['commit']}) in {time.perf_counter() - t0:.1f} s"),
              ("regenerate", "never edit by hand: rerun the command above on the same results store")]
     built += [("left out", f"unreadable run {run.path.relative_to(store.root)}: {problem}") for run, problem in unreadable]
-    report = Report("icrl-bench leaderboard", built, METHOD, sections)
+    report = Report("icrl-bench leaderboard", built, method(_distinct(declared)), sections)
     md, page = out / "leaderboard.md", out / "index.html"
     atomic_write(md, markdown(report, out))
     atomic_write(page, html_page(report, out))

@@ -49,6 +49,10 @@ class EnvSection:
         return self.env_id + (" (smoke run: budget-limited, no verdicts)" if self.smoke else "")
 
 
+NO_HYPOTHESES = "The preset declares no hypotheses (`[[hypothesis]]` tables), so no claim is judged.\n"
+"""The claims section of a benchmark whose preset declares none."""
+
+
 @dataclass
 class BenchmarkSection:
     """One benchmark (preset): provenance, one section per env, the aggregate across envs, extra figures."""
@@ -61,7 +65,9 @@ class BenchmarkSection:
     improvements: Table
     figures: list[Figure] = field(default_factory=list)
     claims: Table = field(default_factory=lambda: Table([], []))
-    """The verdicts on claims C1..C5 (`reports.claims`), shown first in the benchmark's section."""
+    """The verdicts on the hypotheses its preset declares (`reports.claims`), shown first in the benchmark's section."""
+    hypotheses: int = 0
+    """How many hypotheses the preset declares (`[[hypothesis]]`): with none, the claims section says so."""
     reference: str = ""
     """The label of the preset's `reference`, which `improvements` compares against ("" when it names none)."""
 
@@ -110,7 +116,7 @@ def markdown(report: Report, out: Path) -> str:
     for b in report.benchmarks:
         parts.append(f"\n## Benchmark {md_escape(b.name)}\n\n")
         parts += [f"- **{md_escape(k)}**: {md_escape(v)}\n" for k, v in b.provenance]
-        parts.append(f"\n### {md_escape(b.name)} — claims\n\n{_md_table(b.claims)}")
+        parts.append(f"\n### {md_escape(b.name)} — claims\n\n{_md_table(b.claims) if b.hypotheses else NO_HYPOTHESES}")
         for e in b.envs:
             parts.append(f"\n### {md_escape(b.name)} — {md_escape(e.heading)}\n\n")
             parts += [f"- **{md_escape(k)}**: {md_escape(v)}\n" for k, v in e.notes] + (["\n"] if e.notes else [])

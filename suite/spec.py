@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from icrl_bench.suite.errors import SpecError, did_you_mean, unknown
+from icrl_bench.suite.hypotheses import DIRECTIONS, KINDS, METRICS, PICKS, Hypothesis, is_number, parse_expression
 
 
 def check_seed(seed: object) -> None:
@@ -112,6 +113,8 @@ class Preset:
     """What the report's probability-of-improvement table compares every configuration against: an algorithm `name`
     and the `params` its configurations must have (a parameter a run's spec leaves out counts as its default);
     the matching configurations are pooled per env. None: no such table."""
+    hypotheses: tuple[Hypothesis, ...] = ()
+    """What the report judges (`[[hypothesis]]` tables, its includes' first): none, no claims."""
 
     def is_reference(self, spec: RunSpec, defaults: Mapping[str, Any]) -> bool:
         """Whether `spec` is one of the reference's runs (`defaults`: the algorithm's parameter defaults)."""
@@ -259,7 +262,12 @@ def _grid(params: Mapping[str, Any], grid: Mapping[str, Sequence[Any]]) -> list[
 
 
 def preset_names() -> list[str]:
-    """The presets shipped with the suite."""
+    """The presets shipped with the suite (a file named `_x.toml` is a fragment to include, not a preset)."""
+    return [name for name in _shipped() if not name.startswith("_")]
+
+
+def _shipped() -> list[str]:
+    """Every shipped preset file's name, the `_` fragments (shared `[[hypothesis]]` tables) too."""
     folder = resources.files("icrl_bench.suite.presets")
     return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
 
@@ -267,13 +275,21 @@ def preset_names() -> list[str]:
 EXECUTORS = ("serial", "process", "ray")
 """The names of the executors (suite/executors.py builds them): a preset's `executor` and `run --executor` take these."""
 
-_KINDS = {str: "a string", int: "an integer", list: "an array", dict: "a table", bool: "true or false"}
-_TOP = {"description": str, "seeds": (int, list), "experiment": list, "include": list, "executor": str, "reference": dict}
+_KINDS = {str: "a string", int: "an integer", float: "a number", list: "an array", dict: "a table", bool: "true or false"}
+_TOP = {"description": str, "seeds": (int, list), "experiment": list, "include": list, "executor": str, "reference": dict,
+        "hypothesis": list}
 _REFERENCE = {"name": str, "params": dict}
 _EXPERIMENT = {"env": str, "learner": str, "budget": dict, "env_kwargs": dict, "learner_kwargs": dict, "algo": list,
                "smoke": bool}
 _BUDGET = {"iterations": int, "steps_per_iter": int, "eval_episodes": int, "eval_every": int}
 _ALGO = {"name": str, "params": dict, "grid": dict, "learner_kwargs": dict}
+_HYPOTHESIS = {"id": str, "says": str, "kind": str, "metric": str, "metrics": list, "direction": str, "family": dict,
+               "a": dict, "b": dict, "defaults": dict, "missing": str}
+_FAMILY = {"algo": str, "vary": str, "symbol": str, "params": dict, "join": dict}
+_JOIN = {"algo": str, "level": (int, float), "without": list}
+_SIDE = {"algo": str, "params": dict, "match": dict, "without": list, "pick": str, "by": (str, list)}
+_READS = {"trend": ("metric", "direction", "family"), "too-large": ("metric", "family"), "pairwise": ("metrics", "a", "b")}
+"""What each kind of hypothesis reads besides id, says, kind, defaults and missing (all of it required)."""
 
 
 class PresetError(SpecError):
@@ -380,6 +396,125 @@ def _experiment_mistakes(exp: object, where: str) -> list[str]:
     return mistakes
 
 
+def _names_mistakes(value: object, key: str, where: str) -> list[str]:
+    """`key` (already an array) holds parameter names only."""
+    return [] if all(isinstance(v, str) for v in value) else [f"{where}: `{key}` must be an array of parameter names, "
+                                                               f"got {value!r}"]
+
+
+def _join_mistakes(join: object, where: str) -> list[str]:
+    mistakes = _table_mistakes(join, _JOIN, ["algo"], where)
+    if isinstance(join, dict) and _typed(join, "without", _JOIN):
+        mistakes += _names_mistakes(join["without"], "without", where)
+    if isinstance(join, dict) and _typed(join, "level", _JOIN) and not is_number(join["level"]):
+        mistakes.append(f"{where}: `level` = {join['level']!r} is not a finite number")
+    return mistakes
+
+
+def _family_mistakes(family: object, where: str) -> list[str]:
+    mistakes = _table_mistakes(family, _FAMILY, ["algo", "vary"], where)
+    if isinstance(family, dict) and _typed(family, "join", _FAMILY):
+        mistakes += _join_mistakes(family["join"], f"{where}.join")
+    return mistakes
+
+
+def _side_mistakes(side: object, name: str, where: str) -> list[str]:
+    """Side `a` names configurations (algorithm, parameters); side `b` may also be matched to each a or picked."""
+    where = f"{where}, `{name}`"
+    mistakes = _table_mistakes(side, _SIDE, ["algo"], where)
+    if not isinstance(side, dict):
+        return mistakes
+    rules = [key for key in ("match", "without", "pick", "by") if key in side]
+    if name == "a" and rules:
+        mistakes.append(f"{where}: {', '.join(f'`{k}`' for k in rules)} only for side `b` (matched to each a, or picked)")
+    if "pick" in side and ("match" in side or "without" in side):
+        mistakes.append(f"{where}: `pick` and `match`/`without` exclude each other: b is either picked among its "
+                        f"configurations or matched to each a")
+    if "by" in side and "pick" not in side:
+        mistakes.append(f"{where}: `by` names the picked configuration's parameters; it needs `pick`")
+    if _typed(side, "pick", _SIDE) and side["pick"] not in PICKS:
+        mistakes.append(f"{where}: `pick` = {side['pick']!r}: the one pick is {', '.join(map(repr, PICKS))} (the best "
+                        f"mean final return among those meeting the constraint in every seed, else the least violation)")
+    if _typed(side, "by", _SIDE) and isinstance(side["by"], list):
+        mistakes += _names_mistakes(side["by"], "by", where)
+    if _typed(side, "without", _SIDE):
+        mistakes += _names_mistakes(side["without"], "without", where)
+    for key, text in (side["match"] if _typed(side, "match", _SIDE) else {}).items():
+        if not isinstance(text, str):
+            mistakes.append(f"{where}: match `{key}` must be an expression over a's parameters in a string "
+                            f"(\"lam0 - rho0 / 2\"), got {text!r}")
+            continue
+        try:
+            parse_expression(text)
+        except ValueError as exc:
+            mistakes.append(f"{where}: match `{key}`: {exc}")
+    return mistakes
+
+
+def _hypothesis_mistakes(table: object, where: str) -> list[str]:
+    """Every mistake of one `[[hypothesis]]`: its keys and their types, its kind and what that kind reads (metric names,
+    direction, family, sides, match expressions)."""
+    mistakes = _table_mistakes(table, _HYPOTHESIS, ["id", "says", "kind"], where)
+    if not isinstance(table, dict):
+        return mistakes
+    if _typed(table, "says", _HYPOTHESIS) and "\n" in table["says"].strip():
+        mistakes.append(f"{where}: `says` must be one line (the claims table shows it)")
+    kind = table["kind"] if _typed(table, "kind", _HYPOTHESIS) else None
+    if kind is not None and kind not in KINDS:
+        mistakes.append(f"{where}: `kind` = {kind!r}:{did_you_mean(kind, KINDS)} Valid: {', '.join(KINDS)}.")
+    if kind in _READS:
+        reads = _READS[kind]
+        mistakes += [f"{where}: missing `{key}` (a {kind} hypothesis reads {', '.join(reads)})" for key in reads
+                     if key not in table]
+        mistakes += [f"{where}: `{key}` is not read by a {kind} hypothesis (it reads {', '.join(reads)})"
+                     for key in ("metric", "metrics", "direction", "family", "a", "b") if key in table and key not in reads]
+    named = [table["metric"]] if _typed(table, "metric", _HYPOTHESIS) else []
+    if _typed(table, "metrics", _HYPOTHESIS):
+        named += table["metrics"]
+        if not table["metrics"] or len(set(map(str, table["metrics"]))) != len(table["metrics"]):
+            mistakes.append(f"{where}: `metrics` must be a non-empty array of distinct metric names")
+    mistakes += [f"{where}: metric {m!r} is not one of {', '.join(METRICS)}.{did_you_mean(str(m), METRICS)}"
+                 for m in named if m not in METRICS]
+    if _typed(table, "direction", _HYPOTHESIS) and table["direction"] not in DIRECTIONS:
+        mistakes.append(f"{where}: `direction` = {table['direction']!r} must be one of {', '.join(DIRECTIONS)}")
+    if _typed(table, "family", _HYPOTHESIS):
+        mistakes += _family_mistakes(table["family"], f"{where}, `family`")
+    for side in ("a", "b"):
+        if _typed(table, side, _HYPOTHESIS):
+            mistakes += _side_mistakes(table[side], side, where)
+    return mistakes
+
+
+def _hypotheses(tables: list[Any], source: str) -> tuple[list[Hypothesis], list[str]]:
+    """The hypotheses of a preset's own `[[hypothesis]]` tables and the mistakes of the others (an id twice, too)."""
+    found: list[Hypothesis] = []
+    mistakes: list[str] = []
+    for i, table in enumerate(tables):
+        where = f"{source}, [[hypothesis]] {i + 1}"
+        where += f" (`{table['id']}`)" if isinstance(table, dict) and _typed(table, "id", _HYPOTHESIS) else ""
+        if said := _hypothesis_mistakes(table, where):
+            mistakes += said
+        elif any(h.id == table["id"] for h in found):
+            mistakes.append(f"{where}: id `{table['id']}` is declared twice; give each hypothesis its own id")
+        else:
+            found.append(Hypothesis.from_table(table))
+    return found, mistakes
+
+
+def _merged(hypotheses: list[Hypothesis], more: Sequence[Hypothesis], source: str) -> tuple[list[Hypothesis], list[str]]:
+    """`hypotheses` and then `more` (an include's, or the preset's own), one of each id: the same declaration twice (two
+    includes sharing a fragment) is kept once, two different ones under one id are a mistake."""
+    out, mistakes = list(hypotheses), []
+    for h in more:
+        same = next((g for g in out if g.id == h.id), None)
+        if same is None:
+            out.append(h)
+        elif same != h:
+            mistakes.append(f"{source}: hypothesis `{h.id}` is declared twice, differently (the preset and an include, "
+                            f"or two includes); give one another id")
+    return out, mistakes
+
+
 def _seeds(value: int | list[Any], where: str) -> tuple[int, ...]:
     """`seeds = N` (0..N-1) or an explicit list of distinct seeds."""
     if isinstance(value, int):
@@ -407,9 +542,8 @@ def _read(name_or_path: str) -> tuple[str, str, Path | None]:
             return path.read_text(encoding="utf-8"), path.stem, path
         except (OSError, UnicodeDecodeError) as exc:
             raise SpecError(f"preset file {path}: cannot be read: {exc}") from exc
-    names = preset_names()
-    if name_or_path not in names:
-        raise unknown("preset", name_or_path, names, "Shipped presets (or give a .toml path)")
+    if name_or_path not in _shipped():  # a `_` fragment is found by name too (to be included), not listed
+        raise unknown("preset", name_or_path, preset_names(), "Shipped presets (or give a .toml path)")
     return (resources.files("icrl_bench.suite.presets") / f"{name_or_path}.toml").read_text(), name_or_path, None
 
 
@@ -433,7 +567,7 @@ def load_preset(name_or_path: str, _including: tuple[str, ...] = ()) -> Preset:
     reference = data.get("reference") if _typed(data, "reference", _TOP) else None
     if reference is not None and (said := _table_mistakes(reference, _REFERENCE, ["name"], f"{source}, reference")):
         mistakes, reference = mistakes + said, None
-    experiments, origins, unchecked = [], [], []
+    experiments, origins, unchecked, hypotheses = [], [], [], []
     for inc in data["include"] if _typed(data, "include", _TOP) else []:
         if not isinstance(inc, str):
             mistakes.append(f"{source}: `include` entries must be preset names or .toml paths, got {inc!r}")
@@ -449,6 +583,11 @@ def load_preset(name_or_path: str, _including: tuple[str, ...] = ()) -> Preset:
             continue
         experiments += included.experiments
         origins += included.origins
+        hypotheses, said = _merged(hypotheses, included.hypotheses, f"{source}: include `{inc}`")
+        mistakes += said
+    own, said = _hypotheses(data["hypothesis"] if _typed(data, "hypothesis", _TOP) else [], source)
+    hypotheses, merged = _merged(hypotheses, own, source)
+    mistakes += said + merged
     for i, exp in enumerate(data["experiment"] if _typed(data, "experiment", _TOP) else []):
         where = f"{source}, [[experiment]] {i + 1}"
         if said := _experiment_mistakes(exp, where):
@@ -469,7 +608,7 @@ def load_preset(name_or_path: str, _including: tuple[str, ...] = ()) -> Preset:
         executor = "serial"
     preset = Preset(name=name, description=data["description"] if _typed(data, "description", _TOP) else "",
                     seeds=seeds, experiments=tuple(experiments), origins=tuple(origins), executor=executor,
-                    reference=reference)
+                    reference=reference, hypotheses=tuple(hypotheses))
     if mistakes:
         raise PresetError(mistakes, preset, unchecked)
     return preset

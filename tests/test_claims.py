@@ -1,4 +1,5 @@
-"""Claims C1..C5 on synthetic runs frames whose answer is known: trend, reversed, overlapping, missing, withheld."""
+"""The paper's claims C1..C5, as the presets that reproduce it declare them, on synthetic runs frames whose answer is
+known: trend, reversed, overlapping, missing, withheld."""
 
 from __future__ import annotations
 
@@ -8,9 +9,11 @@ import pytest
 from scipy import stats
 
 from icrl_bench.reports.claims import claim_rows, claims_frame, kendall_tau_b, trend
+from icrl_bench.suite.spec import load_preset
 
 K = 20
 SEEDS = 6
+PAPER = load_preset("_paper-claims").hypotheses
 
 
 def _run(algo: str, params: dict, seed: int, conv: float, violation: float, ret: float = 1.0,
@@ -36,7 +39,7 @@ def _grid(conv_of, violation_of=None, return_of=None, seeds: int = SEEDS, lr: fl
 
 
 def _verdicts(rows: list[dict], **kw) -> dict[str, list[str]]:
-    frame = claims_frame(pd.DataFrame(rows), reps=300, poi_reps=100, **kw)
+    frame = claims_frame(pd.DataFrame(rows), PAPER, reps=300, poi_reps=100, **kw)
     return {c: list(frame[frame.claim == c].verdict) for c in ("C1", "C2", "C3", "C4", "C5")}
 
 
@@ -99,17 +102,17 @@ def test_a_return_bought_by_violating_is_not_the_best_smaller_rho0():
     rows = _grid(lambda r, s: 3.0, return_of=lambda r, s: {0.5: 200.0, 1.0: 95.0, 2.0: 100.0}.get(r, 90.0) + s)
     for row in rows:
         row["meets_constraint"] = row["params"].get("rho0") != 0.5
-    frame = claims_frame(pd.DataFrame(rows), reps=300, poi_reps=100)
+    frame = claims_frame(pd.DataFrame(rows), PAPER, reps=300, poi_reps=100)
     c3 = frame[frame.claim == "C3"].iloc[0]
     assert c3.verdict == "contradicted" and c3.comparison.startswith("best feasible smaller ρ0 al-rl")
     assert "rho0=1" in c3.comparison.split(" vs ")[0]
     for row in rows:
         row["meets_constraint"] = False
-    c3 = claims_frame(pd.DataFrame(rows), reps=300, poi_reps=100).query("claim == 'C3'").iloc[0]
+    c3 = claims_frame(pd.DataFrame(rows), PAPER, reps=300, poi_reps=100).query("claim == 'C3'").iloc[0]
     assert c3.verdict == "supported" and "none meets the constraint" in c3.comparison
     for row in rows:
         row["meets_constraint"] = row["params"].get("rho0") == 2.0  # only the largest: nothing to compare it with
-    c3 = claims_frame(pd.DataFrame(rows), reps=300, poi_reps=100).query("claim == 'C3'").iloc[0]
+    c3 = claims_frame(pd.DataFrame(rows), PAPER, reps=300, poi_reps=100).query("claim == 'C3'").iloc[0]
     assert c3.verdict == "not applicable" and "bought by violating" in c3.numbers
 
 
@@ -128,7 +131,7 @@ def test_al_rl_against_its_lambda0_matched_lagrangian():
 
 def test_legacy_runs_without_lam0_match_a_lagrangian_started_at_zero():
     rows = [{**r, "params": {k: v for k, v in r["params"].items() if k != "lam0"}} for r in _grid(lambda r, s: 3.0)]
-    frame = claims_frame(pd.DataFrame(rows), reps=100, poi_reps=50)
+    frame = claims_frame(pd.DataFrame(rows), PAPER, reps=100, poi_reps=50)
     assert "lagrangian" in frame[frame.claim == "C1"].comparison.iloc[0]
 
 
@@ -138,7 +141,7 @@ def test_reward_shaping_at_its_best_feasible_c():
     rows += [_run("reward-shaping", {"c": 0.1}, s, np.nan, 50.0 + s, ret=10.0, final_violation=3.0) for s in range(SEEDS)]
     rows += [_run("reward-shaping", {"c": 1.0}, s, 8.0 + 0.1 * s, 9.0 + s, ret=2.0) for s in range(SEEDS)]
     rows += [_run("reward-shaping", {"c": 5.0}, s, 1.0 + 0.1 * s, 0.1 * s, ret=1.0) for s in range(SEEDS)]
-    frame = claims_frame(pd.DataFrame(rows), reps=100, poi_reps=100)
+    frame = claims_frame(pd.DataFrame(rows), PAPER, reps=100, poi_reps=100)
     c5 = frame[frame.claim == "C5"]
     # c = 0.1 has the best return but violates; c = 1 is the best return among those that meet the constraint
     assert c5.comparison.str.contains("best c = 1: reward-shaping c=1").all()
@@ -147,7 +150,8 @@ def test_reward_shaping_at_its_best_feasible_c():
 
 def test_smoke_runs_and_single_seeds_give_no_verdict_but_numbers():
     level = {0.0: 0, 0.5: 1, 1.0: 2, 2.0: 3}
-    smoke = claims_frame(pd.DataFrame(_grid(lambda r, s: 12 - 3 * level[r] + 0.1 * s, smoke=True)), reps=100, poi_reps=50)
+    rows = _grid(lambda r, s: 12 - 3 * level[r] + 0.1 * s, smoke=True)
+    smoke = claims_frame(pd.DataFrame(rows), PAPER, reps=100, poi_reps=50)
     assert set(smoke[smoke.claim.isin(["C1", "C2", "C3"])].verdict) == {"no verdict (smoke run)"}
     assert smoke[smoke.claim == "C1"].numbers.iloc[0].startswith("Kendall τ = -")
     one = _verdicts(_grid(lambda r, s: 12 - 3 * level[r], seeds=1))
@@ -162,7 +166,7 @@ def test_undefined_convergence_gives_no_convergence_verdict():
 
 def test_claims_are_reproducible_and_render():
     rows = _grid(lambda r, s: np.random.default_rng(int(r * 10) + s).normal(5, 2))
-    a, b = claims_frame(pd.DataFrame(rows), reps=200, poi_reps=50), claims_frame(pd.DataFrame(rows), reps=200, poi_reps=50)
+    a, b = (claims_frame(pd.DataFrame(rows), PAPER, reps=200, poi_reps=50) for _ in range(2))
     pd.testing.assert_frame_equal(a, b)
     cells = claim_rows(a)
     assert cells[0][0] == "C1 a larger ρ0 converges in fewer outer iterations" and cells[0][1] == "icrl/Grid-v0"
@@ -199,12 +203,11 @@ def test_the_report_opens_on_claims_puts_exact_envs_first_and_smoke_last(tmp_pat
     from icrl_bench.reports.build import build_report
     from icrl_bench.reports.render import png_size
     from icrl_bench.suite.registry import ALGORITHMS
-    from icrl_bench.suite.spec import load_preset
     from icrl_bench.suite.store import ResultsStore
 
     path = tmp_path / "mine.toml"
     path.write_text(
-        'seeds = 3\n'
+        'seeds = 3\ninclude = ["_paper-claims"]\n'
         '[[experiment]]\nenv = "icrl/ConstrainedPendulum-v0"\nlearner = "DDPG"\nsmoke = true\n'
         'budget = { iterations = 4, steps_per_iter = 100 }\n'
         '[[experiment.algo]]\nname = "lagrangian"\n[[experiment.algo]]\nname = "al-rl"\ngrid = { rho0 = [0.5, 2.0] }\n'
