@@ -34,9 +34,9 @@ class ConstrainedEnvironment(environment.Environment):
             params = self.default_params
         key_step, key_reset = jax.random.split(key)
         obs_st, state_st, reward, done, info = self.step_env(key_step, state, action, params)
-        obs_re, state_re = self.reset_where(key_reset, params, done)
-        state = jax.tree.map(lambda x, y: jax.lax.select(done, x, y), state_re, state_st)
-        obs = jax.lax.select(done, obs_re, obs_st)
+        # a cond, not gymnax's select of both: unbatched, the start is drawn only at an episode's end (under vmap it
+        # becomes the select again, and `reset_where` keeps a costly start's loop to the episodes that need one)
+        obs, state = jax.lax.cond(done, lambda: self.reset_where(key_reset, params, done), lambda: (obs_st, state_st))
         return obs, state, reward, done, {**info, "next_obs": obs_st}
 
     def reset_where(self, key: jax.Array, params: Any, needed: jax.Array) -> tuple[jax.Array, Any]:
