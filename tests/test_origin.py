@@ -4,6 +4,8 @@ reference marks and the --set overrides, in origin.json (no run id changes); a b
 import json
 from pathlib import Path
 
+import pandas as pd
+
 from icrl_bench.suite.cli import main
 from icrl_bench.suite.store import ResultsStore
 
@@ -98,8 +100,7 @@ def test_the_runs_table_carries_each_runs_origin(tmp_path):
     results = tmp_path / "results"
     assert main(["run", str(path), "--results", str(results), "--quiet"]) == 0
     assert main(["export", str(results), "--table", "runs", "--out", str(tmp_path / "runs.csv")]) == 0
-    import pandas as pd
-
     runs = pd.read_csv(tmp_path / "runs.csv")
     assert runs.origin_smoke.sum() == 2 and runs.origin_reference.sum() == 2
-    assert runs.origin.str.contains(r"\[\[experiment\]\] 2 \(env icrl/Grid-v0\), \[\[experiment.algo\]\] 1 \(`al-rl`\)").sum() == 1
+    al_rl = "[[experiment]] 2 (env icrl/Grid-v0), [[experiment.algo]] 1 (`al-rl`)"
+    assert runs.origin.str.endswith(al_rl).sum() == 1
