@@ -21,7 +21,7 @@ from icrl_bench.suite.cli import main
 from icrl_bench.suite.hypotheses import METRICS, evaluate, parse_expression
 from icrl_bench.suite.registry import ALGORITHMS
 from icrl_bench.suite.runner import run_benchmark
-from icrl_bench.suite.spec import PresetError, load_preset, preset_names
+from icrl_bench.suite.spec import PresetError, format_param, json_key, load_preset, preset_names
 from icrl_bench.suite.store import ResultsStore
 from icrl_bench.suite.tables import runs_frame
 
@@ -42,12 +42,23 @@ def test_the_declared_c1_to_c5_give_todays_rows_on_hand_made_frames(case: str) -
     _same_rows(claims_frame(pd.DataFrame(CASES[case]()), PAPER, reps=REPS, poi_reps=POI_REPS), FROZEN[case])
 
 
+def _labelled_as_frozen(runs: pd.DataFrame) -> pd.DataFrame:
+    """The runs with the configuration labels the runs frame gave when the rows were frozen (the algorithm, rho0 and
+    c_rho where it has them, and every parameter that varies among its configurations), so that the comparison is of
+    the claims and not of how `suite.tables` labels configurations today."""
+    varying = {algo: {k for k in set().union(*g.params) if len({json_key(p.get(k)) for p in g.params}) > 1}
+               for algo, g in runs.groupby("algo")}
+    shown = {algo: sorted(keys | {"rho0", "c_rho"}) for algo, keys in varying.items()}
+    return runs.assign(config=[" ".join([r.algo, *(format_param(k, r.params[k]) for k in shown[r.algo] if k in r.params)])
+                               for r in runs.itertuples()])
+
+
 def test_the_declared_c1_to_c5_give_todays_rows_on_the_tabular_preset(tmp_path: Path) -> None:
     """Every configuration of the tabular preset (its λ0 controls and reward shaping too) at 2 seeds, the report's
     resamples: claim, comparison, verdict, numbers and interval as the hard-coded claims gave them."""
     store = ResultsStore(tmp_path)
     assert run_benchmark(load_preset("tabular").expand(seeds=2, resolve=ALGORITHMS.resolve), store, quiet=True).ok
-    frame = claims_frame(runs_frame(store), load_preset("tabular").hypotheses)
+    frame = claims_frame(_labelled_as_frozen(runs_frame(store)), load_preset("tabular").hypotheses)
     _same_rows(frame, FROZEN["tabular store, 2 seeds"])
     assert set(frame.claim) == {"C1", "C2", "C3", "C4", "C5"} and len(frame) == 23
 

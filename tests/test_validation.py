@@ -187,8 +187,8 @@ def test_every_mistake_is_listed_at_once(tmp_path, finished, capsys):
 
 PRESETS = [
     ("seeds = 1\n[[experiment]\nenv = 1\n", "not valid TOML: Expected ']]' at the end of an array declaration (at line 2, "),
-    ("seed = 1\n", "unknown key `seed`. Did you mean `seeds`? Valid: description, executor, experiment, include, reference, "
-                   "seeds."),
+    ("seed = 1\n", "unknown key `seed`. Did you mean `seeds`? Valid: description, executor, experiment, hypothesis, include, "
+                   "reference, seeds."),
     (_grid(experiment="budgets = {}"), "[[experiment]] 1: unknown key `budgets`. Did you mean `budget`? Valid: algo, budget,"),
     (_grid(experiment="smok = true"), "unknown key `smok`. Did you mean `smoke`? Valid: algo, budget, env, env_kwargs, "
                                       "learner, learner_kwargs, smoke."),
