@@ -210,7 +210,8 @@ class Hypothesis:
                     f"Kendall's τ-b over runs")
         if self.kind == "too-large":
             assert self.family is not None
-            return (f"the best smaller {self.family.symbol} beats the largest on {self.metrics[0]}, "
+            return (f"the best smaller {self.family.symbol} (among the feasible ones where some are) beats the largest "
+                    f"on {self.metrics[0]}, "
                     f"{self.family.describe()}: probability of improvement")
         assert self.a is not None and self.b is not None
         return (f"{self.a.describe()} beats {self.b.describe()} on {', '.join(self.metrics)}: probability of "
