@@ -36,6 +36,8 @@ from icrl_bench.suite.errors import did_you_mean
 from icrl_bench.suite.spec import RunSpec
 
 WEIGHTS = "constraint_model.pt"
+HELD_OUT = 1000
+"""At most this many fresh random steps score a learned one-step model (in an env of its own, not training steps)."""
 DYNAMICS = "dynamics_model.npy"
 
 
@@ -85,6 +87,8 @@ class SafetyLayer:
             torch.manual_seed(seed)
             mse = self.model.fit(obs, act, h, epochs=s.epochs, seed=seed)
             self.diagnostics = _fit_diagnostics(self.model, obs, act, h, mse)
+            self.diagnostics |= _held_out_diagnostics(self.model, env, min(s.pretrain_steps, HELD_OUT), s.signal,
+                                                      seed=data_seed + 1)
         self._fitted()
 
     def save(self, path: Path) -> None:
@@ -156,6 +160,27 @@ def _fit_diagnostics(model: LinearConstraintModel, obs: np.ndarray, act: np.ndar
     return {"safety model R^2 on its data": 1.0 - mse / variance if variance > 0 else float("nan"),
             "share of its data's steps that violate": float(unsafe.mean()),
             "share of those it predicts unsafe": float((predicted[unsafe] > 0).mean()) if unsafe.any() else float("nan")}
+
+
+def _held_out_diagnostics(model: LinearConstraintModel, env: gym.Env, steps: int, signal: str,
+                          seed: int) -> dict[str, float]:
+    """Precision and recall of the model's "unsafe" (predicted h(s') > 0 for the action taken) on fresh random steps of
+    a new env like `env` (its own instance: these steps neither train the model nor count as training): a shield is
+    useful when it flags the steps that violate (recall) without flagging the rest (precision)."""
+    spec = env.unwrapped.spec
+    if spec is None:
+        raise TypeError("the held-out diagnostics need an env made by gymnasium.make (one with a spec)")
+    fresh = gym.make(spec)
+    try:
+        obs, act, h = collect_random(fresh, steps, signal, seed=seed)
+    finally:
+        fresh.close()
+    with torch.no_grad():
+        flagged = (model.predict(torch.as_tensor(obs), torch.as_tensor(act)).numpy() > 0).ravel()
+    unsafe = (h > 0).ravel()
+    hits = float(np.sum(flagged & unsafe))
+    return {"held-out precision of predicted unsafe": hits / float(flagged.sum()) if flagged.any() else float("nan"),
+            "held-out recall of violating steps": hits / float(unsafe.sum()) if unsafe.any() else float("nan")}
 
 
 def exact_model(base: gym.Env, env_id: str) -> Any:

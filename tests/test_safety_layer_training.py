@@ -224,7 +224,10 @@ def test_a_learned_layer_keeps_how_its_model_fits_and_the_report_shows_it(tmp_pa
     assert execute(spec, store) == "done"
     kept = __import__("json").loads((store.run(spec).path / DIAGNOSTICS_FILE).read_text())
     assert set(kept) == {"safety model R^2 on its data", "share of its data's steps that violate",
-                         "share of those it predicts unsafe"}
+                         "share of those it predicts unsafe", "held-out precision of predicted unsafe",
+                         "held-out recall of violating steps"}
+    assert 0.0 <= kept["held-out recall of violating steps"] <= 1.0  # fresh random steps from z~0 violate: defined
     assert kept["safety model R^2 on its data"] <= 1.0 and 0.0 < kept["share of its data's steps that violate"] <= 1.0
     md = build_report(store, tmp_path / "report")[0].read_text()
-    assert "**diagnostics**: safety-layer: safety model R^2 on its data" in md
+    line = next(row for row in md.splitlines() if row.startswith("- **diagnostics**: safety-layer: "))
+    assert "held-out recall of violating steps" in line and "safety model R^2 on its data" in line
