@@ -1,32 +1,26 @@
-"""`icrl-bench report`: results store -> frames -> leaderboard.md, index.html and figures/*.png."""
+"""`icrl-bench report`: results store -> frames -> leaderboard.md, index.html, figures/*.png and report.json."""
 
 from __future__ import annotations
 
+import json
 import re
 import shlex
 import time
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
 
 import pandas as pd
 
+from icrl_bench.envs import figures as env_figures
 from icrl_bench.reports import aggregate
 from icrl_bench.reports.claims import CLAIM_COLUMNS, EFFECT_SIZES, POWER, claim_rows, claims_frame, conclusive_envs
 from icrl_bench.reports.data import curves_frame, diagnostics_columns, rollouts_frame, total_env_steps
-from icrl_bench.reports.figures import (
-    Figure,
-    Focus,
-    focus,
-    iteration_figures,
-    linear_system_from_envs,
-    paper_step_figure,
-    step_figures,
-    velocity_figure,
-)
+from icrl_bench.reports.figures import Figure, Focus, focus, iteration_figures, step_figures
 from icrl_bench.reports.leaderboard import columns, display_rows, leaderboard
 from icrl_bench.reports.notes import env_notes, failed_lines, undefined_envs
 from icrl_bench.reports.provenance import benchmark_provenance, provenance_lines, report_provenance
-from icrl_bench.reports.render import BenchmarkSection, EnvSection, Report, Table, html_page, markdown
+from icrl_bench.reports.render import MANIFEST, BenchmarkSection, EnvSection, Report, Table, html_page, manifest, markdown
 from icrl_bench.reports.selection import STALE, Selection, mark_stale, preset_selection
 from icrl_bench.reports.smoke import smoke_run_ids
 from icrl_bench.reports.stats import POI_REPS, REPS, SEED
@@ -39,8 +33,8 @@ from icrl_bench.suite.tables import iterations_frame, runs_frame
 METHOD = [
     ("configuration", "one row is one configuration: everything in the run spec except the seed (benchmark, algorithm "
                       "and its parameters, env and env kwargs, learner and learner kwargs, budget). The label shows the "
-                      "algorithm, its ρ0 and c_ρ, and every other spec field that varies within the benchmark and env "
-                      "(learner=, env.<kwarg>=, K= for the budget); nothing that differs is pooled."),
+                      "algorithm and every spec field that varies within the benchmark and env (its parameters, "
+                      "learner=, env.<kwarg>=, K= for the budget); nothing that differs is pooled."),
     ("rank", "within each benchmark, env and env_kwargs (another cost is another problem, its violation in other "
              "units): configurations with a finished run before those whose runs all failed; "
              "then those whose final policies meet the constraint in every seed; then by median and IQM convergence "
@@ -95,6 +89,8 @@ METHOD = [
     ("figures", "lines are means over seeds and bands ± 1 std (as in the paper); where some configurations' final "
                 "policies meet the constraint and some do not, a second panel on its own scale keeps only those that do "
                 "(when none does, the half with the least final violation), so the unconstrained scale hides nothing. "
+                "An env may declare figures of its own (envs/figures.py; the paper's Figs 1 and 6 are two); one that "
+                "cannot be drawn is shown as an error in its env's section and fails the build. "
                 "PNGs are saved in figures/ beside this page and embedded in index.html."),
 ]
 
@@ -194,18 +190,37 @@ def _slug(text: str, taken: set[str]) -> str:
     return slug
 
 
-def _env_figures(bench: str, env_id: str, iters: pd.DataFrame, curves: pd.DataFrame, rollouts: pd.DataFrame,
-                 figdir: Path, prefix: str, order: list[str], keep: Focus | None = None) -> list[Figure]:
+class DeclaredFigureFailed(SuiteError):
+    """Figures an env declares (`envs.figures`) that could not be drawn; raised once the report, which shows each one's
+    error in its env's section, is written."""
+
+
+def _error(exc: Exception) -> str:
+    """An exception as one line: its type, message and the innermost frame it was raised in."""
+    where = traceback.extract_tb(exc.__traceback__)[-1] if exc.__traceback__ else None
+    at = f" (at {Path(where.filename).name}:{where.lineno} in {where.name})" if where else ""
+    return "".join(traceback.format_exception_only(exc)).strip().replace("\n", " ") + at
+
+
+def _env_figures(bench: str, env_id: str, runs: pd.DataFrame, iters: pd.DataFrame, curves: pd.DataFrame,
+                 rollouts: pd.DataFrame, figdir: Path, prefix: str, order: list[str],
+                 keep: Focus | None = None) -> tuple[list[Figure], list[tuple[str, str]]]:
+    """The figures every env gets, then those the env declares (`envs.figures`), and each declared figure that failed
+    as (its function's name, the error): the section shows these instead of leaving the figure out."""
     it = iters[(iters.benchmark == bench) & (iters.env_id == env_id)]
+    own = env_figures.declared(env_id)
     figs = iteration_figures(it, figdir, prefix, order, keep)
     cv = curves[(curves.benchmark == bench) & (curves.env_id == env_id)] if len(curves) else curves
-    figs += step_figures(cv if len(cv) else it, figdir, prefix, order, keep, paper_step_figure(env_id))
+    figs += step_figures(cv if len(cv) else it, figdir, prefix, order, keep, own.paper_steps)
     ro = rollouts[(rollouts.benchmark == bench) & (rollouts.env_id == env_id)] if len(rollouts) else rollouts
-    if len(ro) and "x_velocity" in ro and ro["x_velocity"].notna().any():  # the half-cheetah's v_x(t), Fig 6
-        ro = ro[ro["x_velocity"].notna()]
-        limit = float(ro["limit"].dropna().iloc[0]) if "limit" in ro and ro["limit"].notna().any() else 1.0
-        figs.append(velocity_figure(ro, limit, figdir / f"{prefix}_velocity.png", order))
-    return figs
+    data = env_figures.FigureData(env_id, runs[(runs.benchmark == bench) & (runs.env_id == env_id)], ro, order, figdir, prefix)
+    failed = []
+    for draw in own.figures:
+        try:
+            figs += draw(data)
+        except Exception as exc:  # any error of a declared figure: shown in the section, then raised (DeclaredFigureFailed)
+            failed.append((draw.__name__, _error(exc)))
+    return figs, failed
 
 
 def _env_order(runs: pd.DataFrame, verdicts: pd.DataFrame) -> list[str]:
@@ -258,12 +273,15 @@ def _references(selection: Selection | None, benchmarks: Sequence[str]) -> dict[
 
 def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, all_runs: bool = False,
                  imports: Sequence[str] = ()) -> list[Path]:
-    """Write `out/leaderboard.md`, `out/index.html` and `out/figures/*.png` for every benchmark in the store (or one).
+    """Write `out/leaderboard.md`, `out/index.html`, `out/figures/*.png` and `out/report.json` (the manifest a summary
+    page reads, `reports.summary`) for every benchmark in the store (or one).
 
     :param benchmark: only this benchmark; when it names a loadable preset (a shipped name or a .toml path), only the
         runs of the preset's current expansion, unless `all_runs` (the others then labelled "not in preset")
     :param imports: the `--import` modules the build needed, written into the regenerate command
     :return: the written paths: the markdown, the HTML, then every figure
+    :raises DeclaredFigureFailed: once everything is written, where a figure an env declares could not be drawn (its
+        env section shows the error)
     """
     t0 = time.perf_counter()
     out = Path(out)
@@ -300,28 +318,24 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, a
         for env_id in order:
             sub = bboard[bboard.env_id == env_id]
             slug = _slug(f"{bench}-{env_id}", taken)
-            figs = _env_figures(bench, env_id, iters, curves, rollouts, figdir, slug, list(sub.config), focus(sub))
+            figs, failed = _env_figures(bench, env_id, runs, iters, curves, rollouts, figdir, slug, list(sub.config),
+                                        focus(sub))
             figures += figs
             table = Table(columns(sub), display_rows(sub)).without_empty_columns()
             env_runs = runs[(runs.benchmark == bench) & (runs.env_id == env_id)]
             envs.append(EnvSection(env_id, slug, table, figs, notes=_smoke_note(env_runs) + env_notes(env_runs),
-                                   smoke=bool(env_runs.smoke.all())))
-        extra = []
-        if any("linear" in e.lower() for e in bboard.env_id.unique()):
-            fig = linear_system_from_envs(figdir / f"{_slug(bench + '-linear-system', taken)}.png")
-            extra += [fig] if fig else []
-        figures += extra
+                                   smoke=bool(env_runs.smoke.all()), failed_figures=failed))
+        prov = benchmark_provenance(store, bench, only)  # the runs shown; the rest counted
         sections.append(BenchmarkSection(
             name=bench, anchor=_slug(f"benchmark-{bench}", taken),
-            provenance=provenance_lines(benchmark_provenance(store, bench, only))  # the runs shown; the rest counted
-            + _benchmark_notes(runs[runs.benchmark == bench]),
+            provenance=provenance_lines(prov) + _benchmark_notes(runs[runs.benchmark == bench]), run_commits=prov["commits"],
             envs=envs,
             families=Table(aggregate.FAMILY_COLUMNS, aggregate.family_rows(families[families.benchmark == bench]
                                                                         if len(families) else families)),
             improvements=Table(aggregate.IMPROVEMENT_COLUMNS,
                                aggregate.improvement_rows(improvements[improvements.benchmark == bench]
                                                           if len(improvements) else improvements)),
-            figures=extra, claims=_claims_table(bench_verdicts), hypotheses=len(declared.get(bench, ())),
+            claims=_claims_table(bench_verdicts), hypotheses=len(declared.get(bench, ())),
             reference=references.get(bench, (frozenset(), ""))[1]))
     me = report_provenance()
     flags = (["--benchmark", benchmark] if benchmark else []) + (["--all-runs"] if all_runs else [])
@@ -331,10 +345,16 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, a
                        f"commit {me['commit']}) in {time.perf_counter() - t0:.1f} s"),
              ("regenerate", "never edit by hand: rerun the command above on the same results store")]
     built += [("left out", f"unreadable run {run.path.relative_to(store.root)}: {problem}") for run, problem in unreadable]
+    failed = [f"{b.name} {e.env_id} {name}: {error}" for b in sections for e in b.envs for name, error in e.failed_figures]
+    built += [("figures failed", f"{len(failed)} declared figures could not be drawn; each env section shows its error")
+              ] if failed else []
     report = Report("icrl-bench leaderboard", built, method(_distinct(declared)), sections)
-    md, page = out / "leaderboard.md", out / "index.html"
+    md, page, data = out / "leaderboard.md", out / "index.html", out / MANIFEST
     atomic_write(md, markdown(report, out))
     atomic_write(page, html_page(report, out))
-    for path in (md, page):
+    atomic_write(data, json.dumps(manifest(report, verdicts, {**me, "command": command}), indent=1, allow_nan=False) + "\n")
+    for path in (md, page, data):
         path.chmod(0o644)  # atomic_write's temporary file is private; a report is meant to be shared
+    if failed:
+        raise DeclaredFigureFailed(f"report written to {out}, but {len(failed)} declared figures failed: " + "; ".join(failed))
     return [md, page, *(f.path for f in figures)]

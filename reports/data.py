@@ -2,8 +2,8 @@
 
 Curve rows (`curve.jsonl`, written by deep learners) are read with the IterationRecord names `eval_return` and
 `eval_violation` (plain `return` / `violation` are accepted too). Rollouts of the final policy are read from an
-optional `rollout.jsonl` in the run folder, one row per time step with `t` and `x_velocity` (or `v_x`), and
-optionally `limit`; they feed the half-cheetah's v_x(t) figure.
+optional `rollout.jsonl` in the run folder, one row per time step with `t`, `constraint` and `cost` and what else the
+env reports (`x_velocity`, or `v_x`); they feed the figures an env declares (`envs.figures`).
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def rollouts_frame(store: ResultsStore, runs: pd.DataFrame, benchmark: str | Non
             if rows:
                 parts.append(_labelled(rows, run.path.name, configs))
     frame = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
-    return frame if {"t", "x_velocity"} <= set(frame.columns) else pd.DataFrame()
+    return frame if "t" in frame else pd.DataFrame()
 
 
 def diagnostics_columns(store: ResultsStore, runs: pd.DataFrame, benchmark: str | None = None) -> pd.DataFrame:

@@ -1,13 +1,13 @@
-"""Figures drawn with seaborn: curves vs outer iteration (paper Figs 2b, 3a, 3b where the solver is exact) and vs env
-steps (cf. Figs 4, 5), the half-cheetah's v_x(t) under the learned policies (Fig 6) and the linear system's
-trajectories under K* and K~ (Fig 1). A figure's title and caption say only what it draws.
+"""Figures drawn with seaborn, the same for every env: curves vs outer iteration (paper Figs 2b, 3a, 3b where the solver
+is exact) and vs env steps. The figures of one env only (the paper's Figs 1 and 6) are declared with the envs
+(`envs.figures`) and drawn through `draw`. A figure's title and caption say only what it draws.
 
 Bands are mean ± one standard deviation over seeds (the paper's), computed in closed form: seaborn's default
 bootstrap bands would cost seconds per figure.
 
 A PNG is drawn again only when what it is drawn from changed: beside each one, `name.png.json` holds the digest of its
-data, parameters and drawing code and the PNG's own digest (`_fresh`), so a rebuild of an unchanged store into the same
-folder draws nothing and does not even import matplotlib.
+data, parameters and drawing code (this module's and `envs.figures`') and the PNG's own digest (`_fresh`), so a
+rebuild of an unchanged store into the same folder draws nothing and does not even import matplotlib.
 """
 
 from __future__ import annotations
@@ -15,22 +15,20 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import logging
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
 import pandas as pd
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure as MplFigure
 
-log = logging.getLogger(__name__)
 DPI = 110
 
 
@@ -64,9 +62,13 @@ def _seaborn() -> ModuleType:
 
 @functools.cache
 def _drawing_code() -> str:
-    """What a PNG depends on besides its data: this module's source and the matplotlib and seaborn versions."""
+    """What a PNG depends on besides its data: this module's source, that of the envs' own figures (`envs.figures`)
+    and the matplotlib and seaborn versions."""
+    from icrl_bench.envs import figures as env_figures
+
     versions = ", ".join(f"{lib} {metadata.version(lib)}" for lib in ("matplotlib", "seaborn"))
-    return hashlib.sha256(Path(__file__).read_bytes() + versions.encode()).hexdigest()
+    code = Path(__file__).read_bytes() + Path(env_figures.__file__).read_bytes()
+    return hashlib.sha256(code + versions.encode()).hexdigest()
 
 
 def _key(data: pd.DataFrame, **params: Any) -> str:
@@ -112,7 +114,16 @@ def _save(fig: MplFigure, path: Path) -> Path:
     return path
 
 
-def _legend_outside(ax: Axes, right_of: Axes | None = None) -> None:
+def draw(path: Path, data: pd.DataFrame, plot: Callable[[ModuleType, ModuleType], MplFigure], **params: Any) -> Path:
+    """The PNG at `path` as `plot(pyplot, seaborn)` draws it (the figure is saved and closed here), unless it is fresh:
+    drawn from the same `data` (the columns it plots), `params` (labels, order, limits) and drawing code (`_fresh`)."""
+    key = _key(data, **params)
+    if _fresh(path, key):
+        return path
+    return _remember(_save(plot(_pyplot(), _seaborn()), path), key)
+
+
+def legend_outside(ax: Axes, right_of: Axes | None = None) -> None:
     """One legend, `ax`'s entries, outside the right edge of `right_of` (default `ax`); other legends removed."""
     handles, labels = ax.get_legend_handles_labels()
     for other in ax.figure.axes:
@@ -121,7 +132,8 @@ def _legend_outside(ax: Axes, right_of: Axes | None = None) -> None:
     (right_of or ax).legend(handles, labels, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
 
 
-def _order(frame: pd.DataFrame, order: list[str] | None) -> list[str]:
+def legend_order(frame: pd.DataFrame, order: list[str] | None) -> list[str]:
+    """The configurations drawn in `frame`, in `order` (the leaderboard's rank) where given, else sorted."""
     present = set(frame.config)
     return [c for c in order if c in present] if order else sorted(present)
 
@@ -173,7 +185,7 @@ def _lineplot(frame: pd.DataFrame, x: str, y: str, xlabel: str, ylabel: str, tit
               order: list[str] | None = None, hline: float | None = None, keep: Focus | None = None) -> Path:
     """Mean ± 1 std per configuration; a second panel with only `keep`'s configurations; integer ticks on k.
     Not drawn again where the PNG at `path` is fresh (`_fresh`): drawn from the same data and parameters."""
-    hue_order = _order(frame, order)
+    hue_order = legend_order(frame, order)
     key = _key(frame[["config", x, y]], x=x, y=y, xlabel=xlabel, ylabel=ylabel, title=title, order=hue_order, hline=hline,
                keep=[sorted(keep.configs), keep.description] if keep else None)
     if _fresh(path, key):
@@ -193,7 +205,7 @@ def _lineplot(frame: pd.DataFrame, x: str, y: str, xlabel: str, ylabel: str, tit
         if x == "k":
             ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set(xlabel=xlabel, ylabel=ylabel, title=name)
-    _legend_outside(axes[0][0], right_of=axes[0][-1])
+    legend_outside(axes[0][0], right_of=axes[0][-1])
     return _remember(_save(fig, path), key)
 
 
@@ -267,21 +279,12 @@ def constraint_figures(iterations: pd.DataFrame, out: Path, prefix: str, order: 
     return figs
 
 
-PAPER_STEP_FIGURES = {"icrl/ConstrainedPendulum": "Fig 4", "icrl/ConstrainedHalfCheetah": "Fig 5"}
-"""The paper's figure of return and violation vs env steps on each env it ran (env ids without their version)."""
-
-
-def paper_step_figure(env_id: str) -> str | None:
-    """The paper's figure of the same quantities on `env_id` (any version), or None."""
-    return PAPER_STEP_FIGURES.get(re.sub(r"-v\d+$", "", env_id))
-
-
 def step_figures(curve: pd.DataFrame, out: Path, prefix: str, order: list[str] | None = None,
                  keep: Focus | None = None, paper: str | None = None) -> list[Figure]:
     """Return and violation vs env steps per configuration, from curve rows or step-counted iterations.
 
     :param curve: rows with columns config, seed, env_steps, eval_return, eval_violation
-    :param paper: the paper's figure of the same quantities on this env (`PAPER_STEP_FIGURES`), if any
+    :param paper: the paper's figure of the same quantities on this env (its declaration in `envs.figures`), if any
     """
     curve = curve[curve.env_steps > 0] if len(curve) else curve
     if curve.empty:
@@ -297,82 +300,3 @@ def step_figures(curve: pd.DataFrame, out: Path, prefix: str, order: list[str] |
                f"Violation vs env steps{cf}",
                "Evaluated constraint violation; mean ± 1 std over seeds." + _second_panel(keep)),
     ]
-
-
-def velocity_figure(rollouts: pd.DataFrame, limit: float, path: Path, order: list[str] | None = None) -> Figure:
-    """v_x(t) of each configuration's learned policy with the limit |v_x| <= `limit` drawn (Fig 6).
-
-    :param rollouts: rows with columns config, seed, t, x_velocity
-    """
-    figure = Figure(path, "Half-cheetah velocity under the learned policies (paper Fig 6)",
-                    f"v_x(t) of each configuration's final policy, mean ± 1 std over seeds; dashed: the limit ±{limit:g}.")
-    hue_order = _order(rollouts, order)
-    key = _key(rollouts[["config", "t", "x_velocity"]], limit=limit, order=hue_order)
-    if _fresh(path, key):
-        return figure
-    plt, sns = _pyplot(), _seaborn()
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=DPI)
-    sns.lineplot(data=rollouts, x="t", y="x_velocity", hue="config", hue_order=hue_order, errorbar="sd", ax=ax)
-    for sign in (1, -1):
-        ax.axhline(sign * limit, color="red", ls="--", lw=1, label="limit |v_x|" if sign > 0 else None)
-    ax.set(xlabel="time step t", ylabel="forward velocity v_x", title="half-cheetah v_x(t) of the final policies")
-    _legend_outside(ax)
-    _remember(_save(fig, path), key)
-    return figure
-
-
-def closed_loop(A: np.ndarray, B: np.ndarray, K: np.ndarray, z0: np.ndarray, steps: int) -> np.ndarray:
-    """States z_0..z_steps of z_{t+1} = (A + B K) z_t, the policy a = K z (paper's Example 1); shape (steps+1, n)."""
-    M, z, out = A + B @ K, np.asarray(z0, dtype=float), []
-    for _ in range(steps + 1):
-        out.append(z)
-        z = M @ z
-    return np.array(out)
-
-
-def linear_system_figure(A: np.ndarray, B: np.ndarray, gains: dict[str, np.ndarray], z0: np.ndarray, path: Path,
-                         steps: int = 8) -> Figure:
-    """Trajectories from z~0 under each gain (Fig 1): state components vs t, with the constraint z_t <= 0 shaded."""
-    rows = [{"gain": name, "t": t, "component": f"z[{i}]", "value": v}
-            for name, K in gains.items() for t, z in enumerate(closed_loop(A, B, K, z0, steps)) for i, v in enumerate(z)]
-    frame = pd.DataFrame(rows)
-    figure = Figure(path, "Linear system: trajectories under K* and K~ (paper Fig 1)",
-                    "Each state component under the LQR gain K* and the feasible gain K~ (a = K z); the shaded half-plane "
-                    "violates the constraint z_t <= 0.")
-    key = _key(frame, z0=np.round(z0, 3).tolist())
-    if _fresh(path, key):
-        return figure
-    plt, sns = _pyplot(), _seaborn()
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=DPI)
-    sns.lineplot(data=frame, x="t", y="value", hue="gain", style="component", markers=True, ax=ax)
-    ax.axhline(0, color="red", ls="--", lw=1)
-    ax.axhspan(0, max(frame.value.max(), 0) + 0.05, color="red", alpha=0.08, label="violates z <= 0")
-    ax.set(xlabel="time step t", ylabel="state z_t", title=f"linear system from z~0 = {np.round(z0, 3).tolist()}")
-    _legend_outside(ax)
-    _remember(_save(fig, path), key)
-    return figure
-
-
-def _paper_convention(A: np.ndarray, B: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """K for a = K z: a gain whose A + B K is unstable while A − B K is stable was given as u = −K z; flip it."""
-    rho = lambda M: float(np.max(np.abs(np.linalg.eigvals(M))))  # noqa: E731
-    if rho(A + B @ K) >= 1 > rho(A - B @ K):
-        log.warning("gain %s looks like the u = -K z convention; drawing a = -K z", K.tolist())
-        return -K
-    return K
-
-
-def linear_system_from_envs(path: Path) -> Figure | None:
-    """Fig 1 from `envs.linear_system` (its `lqr_gain()` and `feasible_gain()`), or None when that module is absent."""
-    try:
-        from icrl_bench.envs import linear_system as ls  # written by another developer; optional until it lands
-        A = np.asarray(getattr(ls, "A", [[0.0, 1.0], [-1.0, 1.0]]), dtype=float)
-        B = np.asarray(getattr(ls, "B", [[1.0], [0.0]]), dtype=float)
-        gains = {"K* (LQR)": np.atleast_2d(np.asarray(ls.lqr_gain(), dtype=float)),
-                 "K~ (feasible)": np.atleast_2d(np.asarray(ls.feasible_gain(), dtype=float))}
-        z0 = np.asarray(next((getattr(ls, n) for n in ("Z0_TILDE", "Z0", "z0_tilde") if hasattr(ls, n)), [-0.6, -1.0]),
-                        dtype=float)
-    except (ImportError, AttributeError, TypeError, ValueError) as exc:
-        log.info("no linear-system figure: %s", exc)
-        return None
-    return linear_system_figure(A, B, {k: _paper_convention(A, B, K) for k, K in gains.items()}, z0, path)

@@ -1,4 +1,5 @@
-"""The report as plain data (tables of strings, figures) and its two renderings: markdown and one-file HTML.
+"""The report as plain data (tables of strings, figures) and its renderings: markdown, one-file HTML, and the JSON
+manifest that the summary page over several reports is built from (`reports.summary`).
 
 Every string from a results file or the registry reaches the HTML through jinja2 autoescaping and the markdown
 through `md_escape`, so an algorithm called `<script>` shows as text in both.
@@ -10,12 +11,20 @@ import base64
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from jinja2 import Environment, FileSystemLoader, select_autoescape
 
 from icrl_bench.reports.figures import Figure
 
+if TYPE_CHECKING:
+    import pandas as pd
+
 TEMPLATES = Path(__file__).parent / "templates"
+MANIFEST = "report.json"
+"""The manifest's file name beside leaderboard.md and index.html."""
+VERDICT_COLUMNS = ("benchmark", "env_id", "claim", "comparison", "verdict")
+"""The columns of `reports.claims.claims_frame` the manifest keeps."""
 
 
 @dataclass(frozen=True)
@@ -43,6 +52,8 @@ class EnvSection:
     """(label, text) lines shown above the table: the env's target, what its return column is."""
     smoke: bool = False
     """A budget-limited smoke run (its preset experiment says `smoke = true`): marked in the heading, not judged."""
+    failed_figures: list[tuple[str, str]] = field(default_factory=list)
+    """(figure, error) for each figure the env declares (`envs.figures`) that could not be drawn: shown, not left out."""
 
     @property
     def heading(self) -> str:
@@ -55,7 +66,7 @@ NO_HYPOTHESES = "The preset declares no hypotheses (`[[hypothesis]]` tables), so
 
 @dataclass
 class BenchmarkSection:
-    """One benchmark (preset): provenance, one section per env, the aggregate across envs, extra figures."""
+    """One benchmark (preset): provenance, one section per env, the aggregate across envs."""
 
     name: str
     anchor: str
@@ -63,13 +74,14 @@ class BenchmarkSection:
     envs: list[EnvSection]
     families: Table
     improvements: Table
-    figures: list[Figure] = field(default_factory=list)
     claims: Table = field(default_factory=lambda: Table([], []))
     """The verdicts on the hypotheses its preset declares (`reports.claims`), shown first in the benchmark's section."""
     hypotheses: int = 0
     """How many hypotheses the preset declares (`[[hypothesis]]`): with none, the claims section says so."""
     reference: str = ""
     """The label of the preset's `reference`, which `improvements` compares against ("" when it names none)."""
+    run_commits: dict[str, int] = field(default_factory=dict)
+    """The commits the runs shown were computed at (with their dirty flags) -> how many runs each."""
 
     @property
     def improvement_caption(self) -> str:
@@ -122,9 +134,9 @@ def markdown(report: Report, out: Path) -> str:
             parts += [f"- **{md_escape(k)}**: {md_escape(v)}\n" for k, v in e.notes] + (["\n"] if e.notes else [])
             parts.append(_md_table(e.table))
             parts += [_md_figure(f, out) for f in e.figures]
+            parts += [f"\n**figure failed: {md_escape(name)}**: {md_escape(error)}\n" for name, error in e.failed_figures]
         parts.append(f"\n### {md_escape(b.name)} — aggregate across envs\n\n{_md_table(b.families)}\n"
                      f"{md_escape(b.improvement_caption)}\n\n{_md_table(b.improvements)}")
-        parts += [_md_figure(f, out) for f in b.figures]
     parts.append("\n## How these numbers were computed\n\n")
     parts += [f"- **{md_escape(k)}**: {md_escape(v)}\n" for k, v in report.method]
     return "".join(parts)
@@ -142,11 +154,32 @@ def png_size(path: Path) -> tuple[int, int]:
     return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
 
 
-def html_page(report: Report, out: Path) -> str:
-    """The report as one self-contained HTML page: inline CSS, figures embedded as base64 PNG, no scripts."""
+def manifest(report: Report, verdicts: pd.DataFrame, built: dict[str, str]) -> dict[str, Any]:
+    """The report as JSON data for the summary page: its build (commit, date, command), each benchmark's anchors and
+    the commits its runs were computed at, each env section's leaderboard cells and failed figures, and every verdict
+    (`VERDICT_COLUMNS` of the claims frame), so a summary reads what the page shows without recomputing it."""
+    return {
+        "title": report.title, **{k: built[k] for k in ("commit", "date", "command")},
+        "benchmarks": [{"name": b.name, "anchor": b.anchor, "claims_anchor": f"{b.anchor}-claims",
+                        "run_commits": b.run_commits,
+                        "tasks": [{"env_id": e.env_id, "anchor": e.anchor, "smoke": e.smoke, "columns": e.table.columns,
+                                   "rows": e.table.rows, "failed_figures": [list(f) for f in e.failed_figures]}
+                                  for e in b.envs]}
+                       for b in report.benchmarks],
+        "verdicts": [{c: str(row[c]) for c in VERDICT_COLUMNS} for _, row in verdicts.iterrows()],
+    }
+
+
+def environment(out: Path) -> Environment:
+    """The jinja2 environment of the HTML pages: autoescaping, and filters that embed figures and link within `out`."""
     env = Environment(loader=FileSystemLoader(TEMPLATES), autoescape=select_autoescape(["html", "j2"]),
                       trim_blocks=True, lstrip_blocks=True)
     env.filters["data_uri"] = _data_uri
     env.filters["png_size"] = png_size
     env.filters["relative"] = lambda p: Path(p).relative_to(out).as_posix()
-    return env.get_template("index.html.j2").render(report=report)
+    return env
+
+
+def html_page(report: Report, out: Path) -> str:
+    """The report as one self-contained HTML page: inline CSS, figures embedded as base64 PNG, no scripts."""
+    return environment(out).get_template("index.html.j2").render(report=report)

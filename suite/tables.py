@@ -1,11 +1,11 @@
 """The store as pandas frames: one row per run and iteration, and one row per run with its metrics.
 
 A *configuration* is everything in a run's spec except its seed: `config_id` hashes it, and `config` labels it
-with the algorithm and every spec field that varies within its (benchmark, env), so that nothing that differs is
-pooled and labels stay unique. Spec fields are flattened into columns for a pandas user: `params.<name>`,
-`learner_kwargs.<name>`, `env_kwargs.<name>` and `budget_<field>`, NaN where a field does not apply. `rho0` is the
-rho that pi_0 was trained with (the first record's; 0 for the Lagrangian and fixed penalties), `c_rho` the
-algorithm's parameter (NaN for algorithms without one).
+with the algorithm and every spec field that varies within its (benchmark, env) (no parameter is shown for its own
+sake, whichever the algorithm), so that nothing that differs is pooled and labels stay unique. Spec fields are
+flattened into columns for a pandas user: `params.<name>` (e.g. `params.c_rho`), `learner_kwargs.<name>`,
+`env_kwargs.<name>` and `budget_<field>`, NaN where a field does not apply. `rho0` is the record field rho of the
+first iteration, the rho that pi_0 was trained with (0 for the Lagrangian and fixed penalties; every rule records one).
 """
 
 from __future__ import annotations
@@ -22,11 +22,10 @@ from icrl_bench.suite.records import IterationRecord
 from icrl_bench.suite.spec import RunSpec, digest, format_param, json_key
 from icrl_bench.suite.store import ResultsStore
 
-SPEC_COLUMNS = ["run_id", "benchmark", "algo", "config_id", "config", "env_id", "seed", "learner", "rho0", "c_rho"]
+SPEC_COLUMNS = ["run_id", "benchmark", "algo", "config_id", "config", "env_id", "seed", "learner", "rho0"]
 BUDGET_FIELDS = {"iterations": "K", "steps_per_iter": "steps_per_iter", "eval_episodes": "eval_episodes",
                  "eval_every": "eval_every"}
 """Budget field -> its name in a config label (K, as the report writes the number of outer iterations)."""
-_ALWAYS_SHOWN = ("rho0", "c_rho")
 
 
 def config_id(spec: RunSpec) -> str:
@@ -60,7 +59,7 @@ def _labels(specs: list[RunSpec]) -> dict[str, str]:
     labels = {}
     for cid, spec in configs.items():
         same_algo = [s for s in configs.values() if s.algo == spec.algo]
-        params_shown = set(_ALWAYS_SHOWN) | _varying_keys(dict(s.params) for s in same_algo)
+        params_shown = _varying_keys(dict(s.params) for s in same_algo)
         parts = [format_param(k, spec.params[k]) for k in sorted(params_shown) if k in spec.params]
         parts += [f"learner={spec.learner}"] if learner_varies else []
         for field, prefix in (("learner_kwargs", ""), ("env_kwargs", "env.")):
@@ -89,14 +88,14 @@ def _flat(prefix: str, d: dict[str, Any]) -> dict[str, Any]:
 
 
 def _spec_row(spec: RunSpec, records: list[IterationRecord], labels: dict[str, tuple[str, str]]) -> dict:
-    """The spec's columns: ids, label, flattened params / kwargs / budget, and `rho0` (the rho pi_0 was trained with)."""
+    """The spec's columns: ids, label, flattened params / kwargs / budget, and `rho0` (the first record's rho: the rho
+    pi_0 was trained with)."""
     cid, label = labels[spec.run_id]
     return {
         "run_id": spec.run_id, "benchmark": spec.benchmark, "algo": spec.algo, "config_id": cid, "config": label,
         "env_id": spec.env_id, "seed": spec.seed, "learner": spec.learner, "params": dict(spec.params),
         "learner_kwargs": dict(spec.learner_kwargs), "env_kwargs": dict(spec.env_kwargs),
         "rho0": records[0].rho if records else math.nan,
-        "c_rho": float(spec.params["c_rho"]) if "c_rho" in spec.params else math.nan,
         **{f"budget_{f}": getattr(spec.budget, f) for f in BUDGET_FIELDS},
         **_flat("params", dict(spec.params)), **_flat("learner_kwargs", dict(spec.learner_kwargs)),
         **_flat("env_kwargs", dict(spec.env_kwargs)),

@@ -1,5 +1,6 @@
 """Figures say what they draw: p* only where it is drawn, paper labels only for the exact runs, integer iteration
-ticks, and a second panel (chosen from the data) that drops the configurations failing the constraint."""
+ticks, a second panel (chosen from the data) that drops the configurations failing the constraint, and every figure
+an env declares (envs/figures.py) drawn from its rows."""
 
 from __future__ import annotations
 
@@ -7,12 +8,18 @@ import hashlib
 import json
 import math
 import os
+import re
 from pathlib import Path
 
 import matplotlib.pyplot as plt
+import numpy as np
 import pandas as pd
 import pytest
+from PIL import Image
 
+from icrl_bench.envs import ICRL_IDS
+from icrl_bench.envs.figures import DECLARED, EnvFigures, FigureData, declared, linear_system_fig1
+from icrl_bench.envs.linear_system import LinearSystemEnv
 from icrl_bench.reports import figures
 from icrl_bench.reports.figures import focus, iteration_figures, step_figures
 
@@ -98,9 +105,9 @@ def test_step_figures_name_a_paper_figure_only_when_given_one(tmp_path, drawn):
     curve = _iterations()
     assert [f.title for f in step_figures(curve, tmp_path, "lin")] == ["Return vs env steps", "Violation vs env steps"]
     assert step_figures(curve, tmp_path, "pend", paper="Fig 4")[0].title == "Return vs env steps (cf. paper Fig 4)"
-    assert figures.paper_step_figure("icrl/ConstrainedHalfCheetah-v0") == "Fig 5"
-    assert figures.paper_step_figure("icrl/ConstrainedPendulum-v1") == "Fig 4"
-    assert figures.paper_step_figure("icrl/LinearSystem-v0") is None
+    assert declared("icrl/ConstrainedHalfCheetah-v0").paper_steps == "Fig 5"  # what each env declares, any version
+    assert declared("icrl/ConstrainedPendulum-v1").paper_steps == "Fig 4"
+    assert declared("icrl/LinearSystem-v0").paper_steps is None and declared("icrl/Grid-v0") == EnvFigures()
 
 
 def test_more_than_ten_configurations_get_distinct_colours() -> None:
@@ -139,3 +146,55 @@ def test_a_png_replaced_or_a_sidecar_cut_short_is_drawn_again(tmp_path):
     iteration_figures(frame, tmp_path, "r")
     assert ret.read_bytes() == drawn_bytes and vio.stat().st_mtime_ns
     assert json.loads(figures._sidecar(vio).read_text())["png"] == hashlib.sha256(vio.read_bytes()).hexdigest()
+
+
+def _env_frames(env_id: str, tmp_path: Path, configs: tuple[str, ...] = ("al-rl", "lagrangian"), seeds: int = 2,
+                steps: int = 30) -> FigureData:
+    """One env section as the report hands it to a declared figure: runs, and the rollout rows the runs kept (as
+    baselines/evaluation.py's `rollout_row` writes them: t, constraint, cost, and x_velocity on the half-cheetah)."""
+    runs = pd.DataFrame([{"run_id": f"{c}{s}", "config": c, "seed": s, "env_kwargs": {}} for c in configs
+                         for s in range(seeds)])
+    rows = []
+    for _, run in runs.iterrows():
+        for t in range(steps):
+            v = 1.5 * np.sin(t / 5 + run.seed) * (2.0 if run.config == "lagrangian" else 0.5)
+            h = abs(v) - 1.0 if "HalfCheetah" in env_id else -0.5 + 0.1 * t * (run.config == "lagrangian")
+            rows.append({"run_id": run.run_id, "config": run.config, "seed": run.seed, "t": t, "constraint": h,
+                         "cost": max(h, 0.0), **({"x_velocity": v} if "HalfCheetah" in env_id else {})})
+    return FigureData(env_id, runs, pd.DataFrame(rows), list(configs), tmp_path, "sec")
+
+
+def test_every_figure_every_env_declares_is_drawn_from_its_rows(tmp_path):
+    declared_ids = [i for i in ICRL_IDS if declared(i).figures]
+    assert {re.sub(r"-v\d+$", "", i) for i in ICRL_IDS} >= set(DECLARED)  # every declaration names a registered env
+    assert {"icrl/LinearSystem-v0", "icrl/ConstrainedHalfCheetah-v0"} <= set(declared_ids)
+    for env_id in declared_ids:
+        for draw in declared(env_id).figures:
+            drawn = draw(_env_frames(env_id, tmp_path / draw.__name__ / env_id.replace("/", "-")))
+            assert drawn, (env_id, draw.__name__)
+            for fig in drawn:
+                img = np.asarray(Image.open(fig.path).convert("L"))
+                assert img.shape[1] >= 700 and img.std() > 10 and fig.title and fig.caption  # a real, non-blank PNG
+
+
+def test_fig1_draws_the_lqr_gain_leaving_z_below_0_the_feasible_gain_and_each_learned_policy(tmp_path, drawn):
+    data = _env_frames("icrl/LinearSystem-v0", tmp_path)
+    (fig,) = linear_system_fig1(data)
+    assert "paper Fig 1" in fig.title and "No rollout kept" not in fig.caption
+    left, right = drawn[fig.path.name].axes[:2]
+    env = LinearSystemEnv()
+    k_star = env.rollout(env.lqr_gain(), 10)[0]
+    assert k_star[1:].max(axis=1)[1] > 0 and (env.rollout(env.feasible_gain(), 10)[0] <= 0).all()  # t = 2: K* violates
+    lines = {line.get_label(): line for line in right.get_lines()}
+    assert {"K* (LQR)", "K~ (feasible)", "al-rl", "lagrangian"} <= set(lines)
+    assert np.allclose(lines["K* (LQR)"].get_ydata(), k_star[1:].max(axis=1))  # h(z_t) = max_i z_t,i of the env's rollout
+    al = [line for line in right.get_lines() if len(line.get_xdata()) and line.get_color() == lines["al-rl"].get_color()]
+    assert np.allclose(al[0].get_xdata(), range(1, 11))  # rollout row t holds h(z_{t+1}); 10 steps drawn
+    assert np.allclose(al[0].get_ydata(), -0.5)  # mean over its seeds
+    assert len(left.get_lines()) >= 4 and left.get_legend() is not None  # two components under each gain
+
+
+def test_fig1_says_which_configurations_kept_no_rollout(tmp_path):
+    data = _env_frames("icrl/LinearSystem-v0", tmp_path)
+    only_al = FigureData(data.env_id, data.runs, data.rollouts[data.rollouts.config == "al-rl"], data.order, tmp_path, "p")
+    assert linear_system_fig1(only_al)[0].caption.endswith("No rollout kept by: lagrangian.")

@@ -212,7 +212,7 @@ def test_a_damaged_run_is_reported_never_mixed_in_and_the_rest_still_reports(tmp
     err = capsys.readouterr().err
     assert f"icrl-bench: warning: unreadable run {run.path}, left out: {problem}; move the folder away to recompute it" in err
     board = (tmp_path / "site" / "leaderboard.md").read_text()
-    assert "| 1 | al-rl c\\_rho=1 rho0=0.5 |" in board and "lagrangian" not in board
+    assert "| 1 | al-rl |" in board and "lagrangian" not in board
     assert f"- **left out**: unreadable run tiny/{run.path.name}: " in board
 
     assert main(["export", str(finished), "--table", "runs", "--out", str(tmp_path / "runs.csv")]) == 0

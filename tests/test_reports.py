@@ -10,11 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy import linalg
+from PIL import Image
 
 from icrl_bench.reports import stats
-from icrl_bench.reports.build import build_report
-from icrl_bench.reports.figures import closed_loop, linear_system_figure
+from icrl_bench.reports.build import DeclaredFigureFailed, build_report
 from icrl_bench.reports.leaderboard import display_rows, leaderboard
 from icrl_bench.suite.records import IterationRecord
 from icrl_bench.suite.spec import Budget, RunSpec
@@ -72,7 +71,7 @@ def store(tmp_path: Path) -> ResultsStore:
 
 def test_leaderboard_ranks_feasible_first_then_by_convergence(store: ResultsStore) -> None:
     board = leaderboard(runs_frame(store), reps=200)
-    assert list(board.config) == ["al-rl rho0=1", "lagrangian", "reward-shaping"]
+    assert list(board.config) == ["al-rl", "lagrangian", "reward-shaping"]  # nothing varies: no parameter shown
     assert list(board["rank"]) == [1, 2, 3]
     assert list(board.feasible) == [True, True, False]
     al = board.iloc[0]
@@ -139,7 +138,7 @@ def test_report_writes_markdown_html_and_figures(store: ResultsStore, tmp_path: 
     assert md == out / "leaderboard.md" and page == out / "index.html"
     assert figures and all(p.exists() and p.suffix == ".png" and p.parent == out / "figures" for p in figures)
     text, html = md.read_text(), page.read_text()
-    assert "| 1 | al-rl rho0=1 |" in text and f"> {K - 1}" in text and "How these numbers were computed" in text
+    assert "| 1 | al-rl |" in text and f"> {K - 1}" in text and "How these numbers were computed" in text
     for p in figures:
         assert f"figures/{p.name}" in text and f'data-file="figures/{p.name}"' in html
     assert html.count('src="data:image/png;base64,') == len(figures)
@@ -194,7 +193,7 @@ def test_deep_learner_store_gets_step_figures_and_steps_columns(tmp_path: Path) 
     text = written[0].read_text()
     assert "time to conv. median (s)" in text
     assert r"conv. steps median \[95% CI\]" in text  # brackets escaped: they render as text on a code-hosting site
-    assert "| 1 | al-rl rho0=0.5 | 3 | 1.0 | 1.0 | 2,000 | 2,000 |" in text
+    assert "| 1 | al-rl | 3 | 1.0 | 1.0 | 2,000 | 2,000 |" in text
     assert "| 2 | lagrangian | 3 (3 censored) | > 3 | > 3 | > 4,000 | > 4,000 |" in text  # counted past their 4,000 steps
     # a benchmark of no preset names no reference, so nothing is compared against one (tests/test_claims.py: the table)
     assert "The preset names no \\`reference\\`, so no configuration is compared against one." in text
@@ -208,18 +207,6 @@ def test_solved_only_at_the_last_iteration_is_unconfirmed_and_censored_in_steps(
     row = dict(zip(["rank", "config", "seeds", "median", "iqm", "steps median"], display_rows(board)[0][:6], strict=True))
     assert row["seeds"] == "3 (1 censored, 2 unconfirmed)"  # one solved evaluation confirms nothing
     assert row["median"] == f"> {K - 1}" and row["steps median"] == "> 4,000"
-
-
-def test_linear_system_figure_from_lqr_and_a_feasible_gain(tmp_path: Path) -> None:
-    A, B = np.array([[0.0, 1.0], [-1.0, 1.0]]), np.array([[1.0], [0.0]])
-    P = linalg.solve_discrete_are(A, B, np.eye(2), np.eye(1))
-    k_star = -np.linalg.solve(np.eye(1) + B.T @ P @ B, B.T @ P @ A)  # a = K z
-    k_tilde = np.array([[-0.2, -0.65]])  # closed-loop eigenvalues 0.5, 0.3, eigenvectors (-0.5, -1), (-0.7, -1)
-    z0 = np.array([-0.6, -1.0])
-    assert (closed_loop(A, B, k_tilde, z0, 10) <= 1e-12).all()
-    assert (closed_loop(A, B, k_star, z0, 10) > 0).any()  # the LQR optimum leaves z <= 0
-    fig = linear_system_figure(A, B, {"K*": k_star, "K~": k_tilde}, z0, tmp_path / "fig1.png")
-    assert fig.path.stat().st_size > 1000
 
 
 def _cells(board, row: int = 0) -> dict[str, str]:
@@ -273,7 +260,7 @@ def test_an_env_without_a_target_has_undefined_convergence_and_leaves_the_aggreg
     text = build_report(s, tmp_path / "out")[0].read_text()
     assert "- **target**: no target declared: convergence is undefined (n/a)" in text
     assert "- **aggregate**: leaves out icrl/Grid-v0: no target declared" in text
-    assert "| al-rl rho0=0.5 | 1 | 0.50" not in text  # no 0.5 "tie" from runs that cannot converge
+    assert "| al-rl | 1 | 0.50" not in text  # no 0.5 "tie" from runs that cannot converge
 
 
 def _unfinished_run(store: ResultsStore, spec: RunSpec, status: dict) -> None:
@@ -299,7 +286,7 @@ def test_a_configuration_whose_runs_all_failed_ranks_last_and_its_failures_are_l
     assert _cells(board, 1)["seeds"] == "0, 2 failed"
     assert set(list(_cells(board, 1).values())[3:]) == {"—"}  # no statistic, not "meets constraint: no", "wall s: 0.0"
     text = build_report(s, tmp_path / "out")[0].read_text()
-    assert text.count("- **failed run**: al-rl rho0=0.5 on icrl/Grid-v0, seed") == 2
+    assert text.count("- **failed run**: al-rl on icrl/Grid-v0, seed") == 2
     assert "RuntimeError: the learner diverged" in text and "more detail" not in text
 
 
@@ -326,9 +313,9 @@ def test_a_preset_report_shows_only_its_current_configurations_unless_asked(tmp_
     stale = RunSpec("tabular", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 123.0}), "icrl/Grid-v0", 0, current[0].budget)
     write_run(s, stale, [False] * stale.budget.iterations)
     text = build_report(s, tmp_path / "a", benchmark="tabular")[0].read_text()
-    assert "rho0=123" not in text and current[0].algo in text
+    assert "| al-rl" not in text and current[0].algo in text
     text = build_report(s, tmp_path / "b", benchmark="tabular", all_runs=True, imports=["my_algos"])[0].read_text()
-    assert "rho0=123 (not in preset)" in text and "- **not in preset**: 1 runs" in text
+    assert "| al-rl (not in preset) |" in text and "- **not in preset**: 1 runs" in text
     assert "icrl-bench --import my\\_algos report" in text and "--benchmark tabular --all-runs" in text
 
 
@@ -340,7 +327,7 @@ def test_each_env_section_says_which_return_its_learners_report(tmp_path: Path) 
     text = build_report(s, tmp_path / "out")[0].read_text()
     assert ("- **final return**: PPO: undiscounted episode return Σ\\_t r\\_t, mean over 5 evaluation episodes "
             "(deterministic policy); policy-iteration: discounted value") in text
-    assert "| al-rl rho0=0.5 learner=PPO |" in text and "| al-rl rho0=0.5 learner=policy-iteration |" in text
+    assert "| al-rl learner=PPO |" in text and "| al-rl learner=policy-iteration |" in text
 
 
 def test_a_preset_path_that_is_no_file_is_an_error_not_an_unfiltered_report(tmp_path: Path) -> None:
@@ -355,7 +342,7 @@ def test_runs_of_one_env_judged_by_different_targets_say_so(tmp_path: Path) -> N
     add_run(s, "al-rl", {"rho0": 0.5}, 0, [False, True, True], target=(-3.0, 0.5))
     add_run(s, "al-rl", {"rho0": 0.5}, 1, [False, True, True], target=(-1.0, 0.0))  # the env's target changed since
     text = build_report(s, tmp_path / "out")[0].read_text()
-    assert ("- **target**: return ≥ -3, violation ≤ 0.5 (al-rl rho0=0.5); return ≥ -1, violation ≤ 0 (al-rl rho0=0.5)"
+    assert ("- **target**: return ≥ -3, violation ≤ 0.5 (al-rl); return ≥ -1, violation ≤ 0 (al-rl)"
             in text)
 
 
@@ -399,3 +386,54 @@ def test_the_header_counts_only_the_runs_shown_and_says_how_many_the_preset_left
 def test_the_header_says_seed_0_where_one_seed_ran_not_seeds_0(finished: Path, tmp_path: Path) -> None:
     text = build_report(ResultsStore(finished), tmp_path / "out")[0].read_text()
     assert "- **seeds**: 1 (seed 0)\n" in text and "- **seeds**: 0\n" not in text
+
+
+def test_a_declared_figure_that_cannot_be_drawn_is_shown_in_its_section_and_fails_the_build(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from icrl_bench.suite.cli import main
+
+    s = ResultsStore(tmp_path / "r")
+    for seed in range(2):  # half-cheetah runs that kept no rollout of their final policy: its v_x(t) has nothing to draw
+        add_run(s, "lagrangian", {}, seed, [False, True, True], steps_per_iter=100, env_id="icrl/ConstrainedHalfCheetah-v0")
+    with pytest.raises(DeclaredFigureFailed, match=r"velocity_fig6: ValueError: no run of this env kept a rollout"):
+        build_report(s, tmp_path / "out")
+    md, html = (tmp_path / "out" / "leaderboard.md").read_text(), (tmp_path / "out" / "index.html").read_text()
+    assert "**figure failed: velocity\\_fig6**: ValueError: no run of this env kept a rollout" in md  # written, and says so
+    assert '<p class="failed" role="alert"><b>figure failed: velocity_fig6</b>: ValueError: no run' in html
+    assert "- **figures failed**: 1 declared figures could not be drawn" in md
+    assert "_return_steps.png" in md  # the figures every env gets are still drawn
+    capsys.readouterr()
+    assert main(["report", str(s.root), "--out", str(tmp_path / "cli")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "1 declared figures failed: hand icrl/ConstrainedHalfCheetah-v0 velocity_fig6" in err
+
+
+LINEAR_PRESET = """seeds = 1
+[[experiment]]
+env = "icrl/LinearSystem-v0"
+learner = "PPO"
+budget = { iterations = 2, steps_per_iter = 500, eval_episodes = 1, eval_every = 500 }
+learner_kwargs = { n_steps = 250, batch_size = 50, n_epochs = 1, policy_kwargs = { net_arch = [8] } }
+  [[experiment.algo]]
+  name = "lagrangian"
+  params = { lr = 10.0 }
+  [[experiment.algo]]
+  name = "al-rl"
+  params = { rho0 = 1.0, lr = 10.0 }
+"""
+"""The linear preset's PPO runs cut to 1,000 steps each: real runs that keep their final policy's rollout."""
+
+
+@pytest.mark.slow
+def test_the_linear_system_report_has_fig1_with_the_learned_policies(tmp_path: Path) -> None:
+    from icrl_bench.suite.cli import main
+
+    preset = tmp_path / "lin.toml"
+    preset.write_text(LINEAR_PRESET)
+    assert main(["run", str(preset), "--results", str(tmp_path / "r"), "--quiet"]) == 0
+    written = build_report(ResultsStore(tmp_path / "r"), tmp_path / "out", benchmark=str(preset))
+    (fig1,) = [p for p in written if p.name.endswith("_fig1.png")]
+    text = written[0].read_text()
+    assert "**Linear system: K\\*, K~ and the learned policies (paper Fig 1)**" in text and f"figures/{fig1.name}" in text
+    assert "No rollout kept" not in text  # both configurations' final policies drawn beside K* and K~
+    assert Image.open(fig1).size[0] >= 1200

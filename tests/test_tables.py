@@ -13,7 +13,7 @@ from icrl_bench.suite.store import ResultsStore
 from icrl_bench.suite.tables import config_id, iterations_frame, runs_frame
 
 
-def test_config_labels_show_rho0_and_whatever_varies(tmp_path):
+def test_config_labels_show_whatever_varies_and_nothing_else(tmp_path):
     store = ResultsStore(tmp_path)
     specs = [
         RunSpec("b", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": r}), "icrl/Grid-v0", 0, Budget(2)) for r in (0.5, 1.0)
@@ -23,8 +23,10 @@ def test_config_labels_show_rho0_and_whatever_varies(tmp_path):
     for spec in specs:
         assert execute(spec, store) == "done"
     runs = runs_frame(store)
-    assert sorted(runs.config) == ["al-rl c_rho=1 rho0=0.5", "al-rl c_rho=1 rho0=1", "safety-layer model=default",
+    assert sorted(runs.config) == ["al-rl rho0=0.5", "al-rl rho0=1", "safety-layer model=default",  # c_rho = 1 in both
                                    "safety-layer model=exact"]
+    assert "c_rho" not in runs and set(runs["params.c_rho"].dropna()) == {1.0}  # AL-RL's parameter, as any other's
+    assert list(runs.sort_values("config").rho0) == [0.5, 1.0, 0.0, 0.0]  # the rho pi_0 was trained with, every rule's
     iters = iterations_frame(store)
     assert len(iters) == 8 and set(iters.config) == set(runs.config)
 
@@ -73,7 +75,7 @@ def test_flattened_spec_columns_are_nan_only_where_a_field_does_not_apply(tmp_pa
         _write(store, spec)
     for frame in (runs_frame(store), iterations_frame(store)):
         by = frame.drop_duplicates("run_id").set_index("algo")
-        assert by.at["al-rl", "c_rho"] == 1.0 and math.isnan(by.at["reward-shaping", "c_rho"])  # no such parameter
+        assert by.at["al-rl", "params.c_rho"] == 1.0 and math.isnan(by.at["reward-shaping", "params.c_rho"])  # no such parameter
         assert by.at["al-rl", "params.rho0"] == 2.0 and math.isnan(by.at["reward-shaping", "params.rho0"])
         assert by.at["reward-shaping", "params.c"] == 5.0 and math.isnan(by.at["al-rl", "params.c"])
         assert by.at["reward-shaping", "env_kwargs.slip"] == 0.1 and math.isnan(by.at["al-rl", "env_kwargs.slip"])
