@@ -79,7 +79,19 @@ SolverFactory = Callable[[RunContext, gym.Env, bool], InnerSolver]
 _SOLVERS: dict[str, str] = {
     "policy-iteration": "icrl_bench.baselines.policy_iteration:make_solver",
 }
+_PREFIXED: dict[str, str] = {
+    "rejax:": "icrl_bench.baselines.jax_solver:make_solver",
+}
+"""learner-name prefix (lower case) -> the solver of every learner so named (`rejax:PPO`, the `jax` extra)."""
 _SB3_FALLBACK = "icrl_bench.baselines.sb3_solver:make_solver"
+
+
+def _solver_target(learner: str) -> str:
+    """The "module:function" of `learner`'s solver: the suite's own, a prefix's (rejax:), else SB3's (and sbx:)."""
+    if learner in _SOLVERS:
+        return _SOLVERS[learner]
+    prefixed = [target for prefix, target in _PREFIXED.items() if learner.lower().startswith(prefix)]
+    return prefixed[0] if prefixed else _SB3_FALLBACK
 
 
 def own_learners() -> list[str]:
@@ -88,14 +100,15 @@ def own_learners() -> list[str]:
 
 
 def writes_learner_logs(learner: str) -> bool:
-    """Whether a run with `learner` can write `--learner-logs`: SB3's logger does; the suite's own solvers have none."""
-    return learner not in _SOLVERS
+    """Whether a run with `learner` can write `--learner-logs`: SB3's logger does; the suite's own solvers and the
+    rejax ones have none."""
+    return _solver_target(learner) == _SB3_FALLBACK
 
 
 def make_solver(ctx: RunContext, env: gym.Env, safety_layer: bool = False) -> InnerSolver:
-    """The inner solver named by `ctx.spec.learner`: exact policy iteration, or a stable-baselines3 learner."""
-    target = _SOLVERS.get(ctx.spec.learner, _SB3_FALLBACK)
-    module, func = target.split(":")
+    """The inner solver named by `ctx.spec.learner`: exact policy iteration, a rejax learner, or a stable-baselines3
+    one."""
+    module, func = _solver_target(ctx.spec.learner).split(":")
     factory: Any = getattr(importlib.import_module(module), func)
     return factory(ctx, env, safety_layer)
 
