@@ -223,6 +223,26 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_summary(args: argparse.Namespace) -> int:
+    from icrl_bench.reports.selection import preset_selection
+    from icrl_bench.reports.summary import build_all
+
+    store, out = _existing_store(args.results_dir), Path(args.out)
+    _writable_folder("--out", out)
+    for name in args.benchmark or [None]:
+        selection = preset_selection(name) if name else None  # a preset path names its benchmark
+        _warn_unreadable(store, selection.benchmark if selection else name)
+    try:
+        written = build_all(store, out, benchmarks=args.benchmark or (), imports=args.imports)
+    except OSError as exc:  # a write into --out failed (the checks above passed): the path and the reason, no traceback
+        if exc.filename is None or not Path(exc.filename).is_relative_to(out):
+            raise
+        raise OutputError(f"--out `{out}`: cannot write {exc.filename}: {exc.strerror or exc}") from exc
+    for path in written:
+        print(path)
+    return 0
+
+
 def _cmd_export(args: argparse.Namespace) -> int:
     from icrl_bench.suite.tables import iterations_frame, runs_frame
 
@@ -334,6 +354,15 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--all-runs", action="store_true",
                         help="with a preset's --benchmark: also the store's runs the preset no longer names, labelled")
     report.set_defaults(func=_cmd_report)
+
+    summary = sub.add_parser("summary", help="one report per benchmark of a results store, each in OUT/<benchmark>/ as "
+                             "`report --benchmark` writes it, and OUT/index.md and OUT/index.html over them: each task's "
+                             "ranked configurations, every claim's verdict on every task, the commits they were built at")
+    summary.add_argument("results_dir")
+    summary.add_argument("--out", default="reports", help="output folder (default: reports)")
+    summary.add_argument("--benchmark", action="append", help="only this benchmark (a name, or a preset as for report; "
+                         "repeat it for several; default: every benchmark in the store)")
+    summary.set_defaults(func=_cmd_summary)
 
     export = sub.add_parser("export", help="write a table of the store as CSV (spec fields flattened: config_id, "
                             "params.*, learner, learner_kwargs.*, env_kwargs.*, budget_*; NaN where a field does not apply)")

@@ -9,6 +9,8 @@ import json
 import math
 import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -198,3 +200,9 @@ def test_fig1_says_which_configurations_kept_no_rollout(tmp_path):
     data = _env_frames("icrl/LinearSystem-v0", tmp_path)
     only_al = FigureData(data.env_id, data.runs, data.rollouts[data.rollouts.config == "al-rl"], data.order, tmp_path, "p")
     assert linear_system_fig1(only_al)[0].caption.endswith("No rollout kept by: lagrangian.")
+
+
+def test_the_envs_and_their_figure_declarations_import_no_matplotlib():
+    code = "import sys, icrl_bench.envs, icrl_bench.envs.figures; print(sorted(m for m in sys.modules if 'matplotlib' in m))"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert done.stdout.strip() == "[]"

@@ -75,7 +75,7 @@ def test_flattened_spec_columns_are_nan_only_where_a_field_does_not_apply(tmp_pa
         _write(store, spec)
     for frame in (runs_frame(store), iterations_frame(store)):
         by = frame.drop_duplicates("run_id").set_index("algo")
-        assert by.at["al-rl", "params.c_rho"] == 1.0 and math.isnan(by.at["reward-shaping", "params.c_rho"])  # no such parameter
+        assert by.at["al-rl", "params.c_rho"] == 1.0 and math.isnan(by.at["reward-shaping", "params.c_rho"])  # no such one
         assert by.at["al-rl", "params.rho0"] == 2.0 and math.isnan(by.at["reward-shaping", "params.rho0"])
         assert by.at["reward-shaping", "params.c"] == 5.0 and math.isnan(by.at["al-rl", "params.c"])
         assert by.at["reward-shaping", "env_kwargs.slip"] == 0.1 and math.isnan(by.at["al-rl", "env_kwargs.slip"])
