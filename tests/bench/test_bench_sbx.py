@@ -22,7 +22,7 @@ pytestmark = pytest.mark.skipif(not sbx_installed(), reason="the SBX learners ne
 
 STEPS, TINY_STEPS, ROUNDS, WARMUP = 8000, 400, 5, 1  # multiples of 2 x 200: pendulum presets train once per episode
 """8,000 steps: at 4,000 (3 rounds, fastest of each side) two passes gave suite/bare 0.70 then 1.06 (issue 28 row 16);
-a side takes about 15 s on 2 cores, so one case's 12 sides take about 3 minutes."""
+a side takes 15-20 s on 2 idle cores (4,000 steps took 11 s at load 1-2), so one case's 12 sides take 3-4 minutes."""
 NET = {"net_arch": [64, 64]}
 OVERHEAD = {
     "sbx:SAC": (PENDULUM, {"learning_starts": 200, "batch_size": 128, "policy_kwargs": NET}),
