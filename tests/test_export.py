@@ -24,7 +24,7 @@ def test_export_tells_configurations_apart(tmp_path, capsys):
         assert {"config_id", "config", "learner", "params.rho0", "params.c", "budget_iterations", "budget_steps_per_iter",
                 "budget_eval_episodes", "budget_eval_every", "target_return", "target_tolerance"} <= set(frame.columns)
         assert "params" not in frame and "learner_kwargs" not in frame and "env_kwargs" not in frame  # dicts flattened
-        assert frame.at["al-rl", "c_rho"] == 1.0 and math.isnan(frame.at["reward-shaping", "c_rho"])
+        assert frame.at["al-rl", "params.c_rho"] == 1.0 and math.isnan(frame.at["reward-shaping", "params.c_rho"])
         assert frame.at["reward-shaping", "params.c"] == 1.0 and math.isnan(frame.at["al-rl", "params.c"])
         assert frame.config_id.nunique() == 2 and list(frame.budget_iterations) == [2, 3]
 

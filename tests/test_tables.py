@@ -18,13 +18,13 @@ def test_config_labels_show_whatever_varies_and_nothing_else(tmp_path):
     specs = [
         RunSpec("b", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": r}), "icrl/Grid-v0", 0, Budget(2)) for r in (0.5, 1.0)
     ] + [
-        RunSpec("b", "safety-layer", {}, "icrl/Grid-v0", 0, Budget(2), learner_kwargs=kw) for kw in ({}, {"model": "exact"})
+        RunSpec("b", "safety-layer", {}, "icrl/Grid-v0", 0, Budget(2), env_kwargs=kw) for kw in ({}, {"slip": 0.1})
     ]
     for spec in specs:
         assert execute(spec, store) == "done"
     runs = runs_frame(store)
-    assert sorted(runs.config) == ["al-rl rho0=0.5", "al-rl rho0=1", "safety-layer model=default",  # c_rho = 1 in both
-                                   "safety-layer model=exact"]
+    assert sorted(runs.config) == ["al-rl rho0=0.5", "al-rl rho0=1", "safety-layer env.slip=0.1",  # c_rho = 1 in both
+                                   "safety-layer env.slip=default"]
     assert "c_rho" not in runs and set(runs["params.c_rho"].dropna()) == {1.0}  # AL-RL's parameter, as any other's
     assert list(runs.sort_values("config").rho0) == [0.5, 1.0, 0.0, 0.0]  # the rho pi_0 was trained with, every rule's
     iters = iterations_frame(store)
