@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 
 from icrl_bench.suite.errors import SpecError
+from icrl_bench.suite.registry import ALGORITHMS
 from icrl_bench.suite.spec import load_preset
 from icrl_bench.suite.store import ResultsStore
 
@@ -25,4 +26,5 @@ def smoke_run_ids(store: ResultsStore, benchmark: str, preset: str | None = None
         return set()
     if loaded.name != benchmark:
         return set()
-    return {run.path.name for run in store.runs(benchmark) if loaded.is_smoke(run.spec())}
+    specs = {run.path.name: run.spec() for run in store.runs(benchmark)}
+    return {run_id for run_id, spec in specs.items() if loaded.is_smoke(spec, ALGORITHMS.defaults_of(spec.algo))}

@@ -155,6 +155,11 @@ def plan_preset(name_or_path: str, sets: Sequence[str] = (), algos: Sequence[str
     return preset, planned
 
 
+def _where(preset: Preset, spec: RunSpec) -> str:
+    """Where in `preset` the entry that produced `spec` was written (for messages about the run)."""
+    return preset.locate(spec, ALGORITHMS.defaults_of(spec.algo))
+
+
 def _distinct(preset: Preset, specs: list[RunSpec]) -> tuple[list[RunSpec], list[str]]:
     """Each run once, in preset order, and a message for each run the preset names n > 1 times."""
     counts: dict[str, int] = {}
@@ -162,7 +167,7 @@ def _distinct(preset: Preset, specs: list[RunSpec]) -> tuple[list[RunSpec], list
     for spec in specs:
         counts[spec.run_id] = counts.get(spec.run_id, 0) + 1
         first.setdefault(spec.run_id, spec)
-    said = [f"{preset.locate(first[rid])}: {first[rid].label} on {first[rid].env_id} seed={first[rid].seed} is named "
+    said = [f"{_where(preset, first[rid])}: {first[rid].label} on {first[rid].env_id} seed={first[rid].seed} is named "
             f"{n} times in the preset (the same spec); it runs once" for rid, n in counts.items() if n > 1]
     return list(first.values()), said
 
@@ -192,12 +197,12 @@ def _build_algorithms(preset: Preset, specs: list[RunSpec]) -> tuple[dict[str, A
             broken[spec.algo] = f"algorithm `{spec.algo}` left out: {exc}"
             continue
         except (KeyError, TypeError, ValueError) as exc:
-            problems.append(f"{preset.locate(spec)}: {exc}")
+            problems.append(f"{_where(preset, spec)}: {exc}")
             continue
         if callable(getattr(algorithm, "run", None)):
             built[key] = algorithm
         else:  # e.g. a bare multiplier rule, not wrapped in MultiplierMethod: it would fail as the first run starts
-            problems.append(f"{preset.locate(spec)}: algorithm `{spec.algo}` ({ALGORITHMS.get(spec.algo).where}) "
+            problems.append(f"{_where(preset, spec)}: algorithm `{spec.algo}` ({ALGORITHMS.get(spec.algo).where}) "
                             f"returned {_SHORT.repr(algorithm)} (a {type(algorithm).__qualname__}), which has no "
                             f"`run(ctx)` method: a factory returns an Algorithm (see suite/registry.py), e.g. "
                             f"MultiplierMethod(rule) for a multiplier rule")
@@ -239,7 +244,7 @@ def _check_solvers(preset: Preset, specs: list[RunSpec], built: dict[str, Any], 
             check(spec)
         except Exception as exc:  # whatever the env or the learner rejects, said before any training
             ours = isinstance(exc, KeyError | TypeError | ValueError)
-            problems.append(f"{preset.locate(spec)}: {exc if ours else f'{type(exc).__name__}: {exc}'}")
+            problems.append(f"{_where(preset, spec)}: {exc if ours else f'{type(exc).__name__}: {exc}'}")
             return False
         return True
 

@@ -149,6 +149,11 @@ class Registry:
             raise RegistryError(str(error) + self.failed_imports())
         return self._specs[name]
 
+    def defaults_of(self, name: str) -> Mapping[str, Any]:
+        """The parameter defaults of algorithm `name`; none for a name not registered (a plugin not imported)."""
+        self._load()
+        return self._specs[name].defaults if name in self._specs else {}
+
     def resolve(self, name: str, params: Mapping[str, Any]) -> dict[str, Any]:
         """The factory's defaults overridden by `params` (an `added` parameter at its default left out); unknown names
         mistyped and non-finite values are rejected."""

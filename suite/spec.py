@@ -142,7 +142,7 @@ class Preset:
             text += f", [[experiment.algo]] {j + 1} (`{self.experiments[i]['algo'][j]['name']}`)"
         return text
 
-    def _produced(self, spec: RunSpec) -> tuple[int, int] | None:
+    def _produced(self, spec: RunSpec, defaults: Mapping[str, Any]) -> tuple[int, int] | None:
         """(experiment, algorithm entry) that produced `spec`: same env, env_kwargs, learner, budget and algorithm
         name; of the entries with a parameter point `spec` has, one with `spec`'s learner options (absent after a
         `--set learner_kwargs...`), then the one naming the most (`{lr = 1}` beside `{lr = 1, lam0 = -1}`: the run
@@ -153,22 +153,23 @@ class Preset:
                 and dict(exp.get("env_kwargs", {})) == dict(spec.env_kwargs) \
                 and Budget(**exp.get("budget", {})) == spec.budget
             for j, algo in enumerate(exp.get("algo", [])):
-                n = _named(exp, algo, spec) if same and algo["name"] == spec.algo else (False, -1)
+                n = _named(exp, algo, spec, defaults) if same and algo["name"] == spec.algo else (False, -1)
                 if n > named:
                     best, named = (i, j), n
         return best
 
-    def locate(self, spec: RunSpec) -> str:
-        """Where in the preset the algorithm entry that produced `spec` was written."""
-        found = self._produced(spec)
+    def locate(self, spec: RunSpec, defaults: Mapping[str, Any] | None = None) -> str:
+        """Where in the preset the algorithm entry that produced `spec` was written, as far as the spec tells (a run
+        records its exact origin when created: suite/origin.py); `defaults`: the algorithm's parameter defaults."""
+        found = self._produced(spec, defaults or {})
         return self.where(*found) if found else f"preset `{self.name}`"
 
-    def is_smoke(self, spec: RunSpec) -> bool:
+    def is_smoke(self, spec: RunSpec, defaults: Mapping[str, Any] | None = None) -> bool:
         """Whether the experiment that produced `spec` says `smoke = true`: a budget-limited run to show, not to judge.
 
         It is read from the preset, not carried in the RunSpec, so marking an experiment changes no run id.
         """
-        found = self._produced(spec)
+        found = self._produced(spec, defaults or {})
         return bool(found and self.experiments[found[0]].get("smoke", False))
 
     def expand(
@@ -226,12 +227,13 @@ class Preset:
         return specs
 
 
-def _named(exp: Mapping[str, Any], algo: Mapping[str, Any], spec: RunSpec) -> tuple[bool, int]:
+def _named(exp: Mapping[str, Any], algo: Mapping[str, Any], spec: RunSpec, defaults: Mapping[str, Any]) -> tuple[bool, int]:
     """Whether `algo` (an entry of `exp`) gives `spec`'s learner options, and how many of `spec`'s params the largest
-    of its parameter points that `spec` has names (-1: none)."""
+    of its parameter points that `spec` has names (-1: none); a parameter the spec leaves out has its default there."""
     kwargs = {**exp.get("learner_kwargs", {}), **algo.get("learner_kwargs", {})} == dict(spec.learner_kwargs)
     points = _grid(algo.get("params", {}), algo.get("grid", {}))
-    n = max((len(p) for p in points if all(k in spec.params and spec.params[k] == v for k, v in p.items())), default=-1)
+    n = max((len(p) for p in points if all(spec.params.get(k, defaults.get(k, ...)) == v for k, v in p.items())),
+            default=-1)
     return (kwargs, n) if n >= 0 else (False, -1)
 
 

@@ -238,12 +238,13 @@ def test_each_run_is_located_at_the_entry_that_wrote_it():
         specs = preset.expand(resolve=ALGORITHMS.resolve)
         for i, exp in enumerate(preset.experiments):
             for j, algo in enumerate(exp["algo"]):
+                defaults = ALGORITHMS.get(algo["name"]).defaults  # a parameter at its `added` default is left out
                 for params in _points(algo):
                     spec = next(s for s in specs if s.algo == algo["name"]
                                 and s.env_id == exp["env"] and s.budget == Budget(**exp.get("budget", {}))
                                 and dict(s.env_kwargs) == exp.get("env_kwargs", {})
-                                and all(s.params.get(k, ...) == v for k, v in params.items()))
-                    assert preset.locate(spec) == preset.where(i, j), (name, algo["name"], params)
+                                and all(s.params.get(k, defaults.get(k)) == v for k, v in params.items()))
+                    assert preset.locate(spec, defaults) == preset.where(i, j), (name, algo["name"], params)
 
 
 def _points(algo: dict) -> list[dict]:
