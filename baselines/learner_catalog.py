@@ -8,7 +8,7 @@ import ast
 import importlib.util
 from pathlib import Path
 
-from icrl_bench.baselines.solver import own_learners
+from icrl_bench.baselines.solver import own_learners, prefixed_learners
 
 _PACKAGES = (("stable_baselines3", ""), ("sb3_contrib", ""), ("sbx", "sbx:"))
 """The learner libraries, each with the prefix of its names in a preset."""
@@ -37,4 +37,4 @@ def listed_learner_names() -> list[str]:
     for package, prefix in _PACKAGES:
         for name in _exported_algorithms(package):
             found.setdefault((prefix + name).lower(), prefix + name)
-    return [*own_learners(), *sorted(found.values())]
+    return [*own_learners(), *sorted([*found.values(), *prefixed_learners()])]

@@ -23,6 +23,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from torch import nn
 
+from icrl_bench.baselines.solver import own_learners, prefixed_learners
 from icrl_bench.suite.errors import RegistryError, unknown
 
 _ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU, "gelu": nn.GELU}
@@ -108,7 +109,7 @@ def _display(key: str, cls: type) -> str:
 
 def learner_names() -> list[str]:
     """Every learner name a preset may give (SBX's only where the `jax` extra is installed)."""
-    return ["policy-iteration"] + sorted(_display(k, c) for k, c in _learner_classes().items())
+    return [*own_learners(), *sorted([*(_display(k, c) for k, c in _learner_classes().items()), *prefixed_learners()])]
 
 
 def learner_class(name: str) -> type[BaseAlgorithm]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -83,6 +84,8 @@ _PREFIXED: dict[str, str] = {
     "rejax:": "icrl_bench.baselines.jax_solver:make_solver",
 }
 """learner-name prefix (lower case) -> the solver of every learner so named (`rejax:PPO`, the `jax` extra)."""
+REJAX_LEARNERS = ("rejax:DDPG", "rejax:PPO", "rejax:SAC", "rejax:TD3")
+"""The rejax learners `baselines/jax_solver.py` builds, named here so that listing them imports no JAX."""
 _SB3_FALLBACK = "icrl_bench.baselines.sb3_solver:make_solver"
 
 
@@ -92,6 +95,11 @@ def _solver_target(learner: str) -> str:
         return _SOLVERS[learner]
     prefixed = [target for prefix, target in _PREFIXED.items() if learner.lower().startswith(prefix)]
     return prefixed[0] if prefixed else _SB3_FALLBACK
+
+
+def prefixed_learners() -> list[str]:
+    """The learners of the prefixed solvers whose library is installed (rejax's with the `jax` extra)."""
+    return list(REJAX_LEARNERS) if importlib.util.find_spec("rejax") is not None else []
 
 
 def own_learners() -> list[str]:

@@ -265,3 +265,12 @@ def test_runs_repeat_exactly_and_a_stopped_run_resumes_to_the_same_records(tmp_p
     other = _spec(learner, algo, params, seed=2, benchmark="seed2")
     _run(store, other)
     assert _records(store, other) != _records(store, whole)
+
+
+def test_the_listed_rejax_learners_are_the_ones_the_solver_builds():
+    from icrl_bench.baselines.jax_solver import ALGORITHMS as REJAX
+    from icrl_bench.baselines.learners import learner_names
+    from icrl_bench.baselines.solver import REJAX_LEARNERS
+
+    assert sorted(name.lower() for name in REJAX_LEARNERS) == sorted(f"rejax:{key}" for key in REJAX)
+    assert set(REJAX_LEARNERS) <= set(learner_names())
