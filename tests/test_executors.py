@@ -316,7 +316,8 @@ def test_two_commands_on_one_store_never_run_a_run_twice(tmp_path: Path) -> None
                                  env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
                 for executor in ("serial", "process")]
     outputs = [c.communicate(timeout=60)[1] for c in commands]
-    assert [c.returncode for c in commands] == [0, 0], outputs
+    for command, out in zip(commands, outputs, strict=True):  # 3: some run was left to the other command
+        assert command.returncode == (3 if "locked by another process 0" not in out else 0), out
     states = _statuses(ResultsStore(results), "twice")
     assert len(states) == 6 and all(s["status"] == "done" and s["attempts"] == 1 for s in states.values())
     done = [int(line.split(",")[0].removeprefix("done ")) for out in outputs for line in out.splitlines()
