@@ -1,6 +1,6 @@
 """PID-Lagrangian (Stooke, Achiam and Abbeel 2020): the multiplier from a PID controller on the violation, whose
 proportional and derivative terms damp the oscillation of plain dual ascent; once per outer iteration, or every
-`every` training steps inside the learner, from the training episodes (Stooke et al.'s per-rollout setting)."""
+`update_every` training steps inside the learner, from the training episodes (Stooke et al.'s per-rollout setting)."""
 
 from __future__ import annotations
 
@@ -67,11 +67,12 @@ class PIDMultipliers:
         return replace(self, **state)
 
 
-@register("pid-lagrangian")
-def pid_lagrangian(kp: float = 0.05, ki: float = 0.01, kd: float = 0.05, every: int = 0) -> MultiplierMethod:
+@register("pid-lagrangian", added=("update_every",), renamed={"every": "update_every"})
+def pid_lagrangian(kp: float = 0.05, ki: float = 0.01, kd: float = 0.05, update_every: int = 0) -> MultiplierMethod:
     """PID-Lagrangian (Stooke et al. 2020): lam from a PID on the discounted violation, per iteration or every N steps."""
     for name, value in (("kp", kp), ("ki", ki), ("kd", kd)):
         check_range(name, value, value >= 0, ">= 0 (a gain of the PID controller on the violation)")
     check_range("ki", ki, kp + ki + kd > 0, "> 0 where kp and kd are 0 (some gain must move lam)")
-    check_range("every", every, every >= 0, ">= 0 (training steps between updates; 0: once per outer iteration)")
-    return MultiplierMethod(PIDMultipliers(kp=kp, ki=ki, kd=kd, every=every))
+    check_range("update_every", update_every, update_every >= 0,
+                ">= 0 (training steps between updates; 0: once per outer iteration)")
+    return MultiplierMethod(PIDMultipliers(kp=kp, ki=ki, kd=kd, every=update_every))

@@ -10,7 +10,7 @@ import importlib
 import inspect
 import math
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import metadata
 from typing import Any, Protocol
 
@@ -48,6 +48,8 @@ class AlgorithmSpec:
     summary: str
     added: frozenset[str] = frozenset()
     per_constraint: frozenset[str] = frozenset()
+    renamed: Mapping[str, str] = field(default_factory=dict)
+    """Old parameter name -> its new name: a preset that gives the old one is told the new one."""
 
     @property
     def where(self) -> str:
@@ -84,12 +86,13 @@ class Registry:
         """The pre-flight of an algorithm that has no `check(spec)` of its own: set by the built-in package (the inner
         solver's build, with a safety layer where the algorithm's `safety_layer` is true), so the core names none."""
 
-    def register(self, name: str,
-                 added: tuple[str, ...] = ()) -> Callable[[Callable[..., Algorithm]], Callable[..., Algorithm]]:
+    def register(self, name: str, added: tuple[str, ...] = (),
+                 renamed: Mapping[str, str] | None = None) -> Callable[[Callable[..., Algorithm]], Callable[..., Algorithm]]:
         """Decorator: `@register("my-algo")` above a factory whose keyword arguments are its parameters.
 
         `added`: parameters new to an algorithm that has stored runs, whose default is the old behaviour (left out of
-        a spec at that default, so old runs keep their ids and nothing reruns)."""
+        a spec at that default, so old runs keep their ids and nothing reruns). `renamed`: old name -> new name of a
+        parameter, so that a preset giving the old name is told the new one."""
 
         def deco(factory: Callable[..., Algorithm]) -> Callable[..., Algorithm]:
             if name in self._specs and self._specs[name].factory is not factory:
@@ -103,7 +106,9 @@ class Registry:
                 raise TypeError(f"`{name}`: `added` names {unknown_added}, which are not parameters of the factory")
             summary = (inspect.getdoc(factory) or "").split("\n")[0]
             lists = frozenset(p.name for p in sig.parameters.values() if "list[" in str(p.annotation))
-            self._specs[name] = AlgorithmSpec(name, factory, defaults, summary, frozenset(added), lists)
+            if unknown_new := sorted(set((renamed or {}).values()) - set(defaults)):
+                raise TypeError(f"`{name}`: `renamed` names {unknown_new}, which are not parameters of the factory")
+            self._specs[name] = AlgorithmSpec(name, factory, defaults, summary, frozenset(added), lists, dict(renamed or {}))
             return factory
 
         return deco
@@ -159,6 +164,8 @@ class Registry:
         mistyped and non-finite values are rejected."""
         spec = self.get(name)
         valid = sorted(spec.defaults)
+        if moved := [key for key in params if key in spec.renamed]:
+            raise RegistryError("; ".join(f"`{name}`: parameter `{key}` is now `{spec.renamed[key]}`" for key in moved))
         wrong = [key for key in params if key not in spec.defaults]
         if len(wrong) == 1:
             hint = did_you_mean(wrong[0], valid)

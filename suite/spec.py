@@ -124,7 +124,7 @@ class Preset:
 
     @property
     def reference_label(self) -> str:
-        """`lagrangian lam0=0 dual_every=0`: the reference as the report names it ("" when there is none)."""
+        """`lagrangian lam0=0 update_every=0`: the reference as the report names it ("" when there is none)."""
         ref = self.reference
         return " ".join([ref["name"], *(format_param(k, v) for k, v in sorted(ref.get("params", {}).items()))]) if ref else ""
 

@@ -1,6 +1,6 @@
 """Rules that move inside the inner learner (the per-rollout Lagrangian, PID-Lagrangian with `every`): their steps
 against hand-computed values, the windows they see against the solver's own accounting, the pre-flight, and the
-stored runs of `lagrangian` keeping their ids now that it has a `dual_every` parameter."""
+stored runs of `lagrangian` keeping their ids now that it has an `update_every` parameter."""
 
 from __future__ import annotations
 
@@ -52,10 +52,10 @@ def test_pid_with_every_moves_on_training_episodes_only():
 
 def test_an_added_parameter_at_its_default_keeps_the_stored_runs_ids():
     assert ALGORITHMS.resolve("lagrangian", {"lam0": -0.5}) == {"lr": 0.01, "lam0": -0.5}
-    assert ALGORITHMS.resolve("lagrangian", {"dual_every": 200})["dual_every"] == 200
+    assert ALGORITHMS.resolve("lagrangian", {"update_every": 200})["update_every"] == 200
     tabular = load_preset("tabular")
     spec = next(s for s in tabular.expand() if s.algo == "lagrangian" and s.params.get("lam0") == -0.5 and s.seed == 9)
-    assert spec.run_id == "0094d727d0f2947c"  # the id this run had before `dual_every` existed (results/tabular)
+    assert spec.run_id == "0094d727d0f2947c"  # the id this run had before the in-learner interval existed (results/tabular)
     assert spec.label == "lagrangian lam0=-0.5 lr=0.01"
 
 
@@ -103,7 +103,7 @@ def test_each_window_holds_exactly_the_training_episodes_that_ended_in_it(tmp_pa
 
 
 def test_the_records_start_each_iteration_where_the_learner_left_lam(tmp_path):
-    spec = RunSpec(benchmark="t", algo="lagrangian", params={"lr": 0.01, "dual_every": 100}, env_id="icrl/LinearSystem-v0",
+    spec = RunSpec(benchmark="t", algo="lagrangian", params={"lr": 0.01, "update_every": 100}, env_id="icrl/LinearSystem-v0",
                    seed=0, learner="PPO", learner_kwargs={"policy_kwargs": {"net_arch": [8]}, "n_steps": 100,
                                                           "n_epochs": 1, "batch_size": 50},
                    budget=Budget(iterations=3, steps_per_iter=200, eval_episodes=2, eval_every=100))
@@ -126,11 +126,19 @@ def _preset(**algo: object) -> Preset:
 
 def test_the_pre_flight_refuses_windows_that_do_not_divide_the_iteration():
     with pytest.raises(SpecError, match=r"every 200 training steps must divide budget.steps_per_iter = 300.*e.g. 150"):
-        plan(_preset(name="lagrangian", params={"dual_every": 200}))
-    plan(_preset(name="lagrangian", params={"dual_every": 150}))  # fits
+        plan(_preset(name="lagrangian", params={"update_every": 200}))
+    plan(_preset(name="lagrangian", params={"update_every": 150}))  # fits
 
 
 def test_the_pre_flight_refuses_an_in_learner_rule_on_the_exact_solver():
-    grid = {"env": "icrl/Grid-v0", "budget": {"iterations": 2}, "algo": [{"name": "pid-lagrangian", "params": {"every": 10}}]}
+    grid = {"env": "icrl/Grid-v0", "budget": {"iterations": 2},
+            "algo": [{"name": "pid-lagrangian", "params": {"update_every": 10}}]}
     with pytest.raises(SpecError, match="needs a learner that samples training steps; `policy-iteration` takes none"):
         plan(Preset("g", "", (0,), (grid,)))
+
+
+@pytest.mark.parametrize(("algo", "old"), [("lagrangian", "dual_every"), ("pid-lagrangian", "every")])
+def test_the_in_learner_interval_has_one_name_and_the_old_ones_say_it(algo, old):
+    assert "update_every" in ALGORITHMS.get(algo).defaults
+    with pytest.raises(KeyError, match=f"`{algo}`: parameter `{old}` is now `update_every`"):
+        ALGORITHMS.resolve(algo, {old: 100})

@@ -232,7 +232,7 @@ def test_off_policy_targets_bootstrap_at_the_time_limit(cls):
 
 
 def test_an_in_learner_rule_moves_inside_the_iteration(tmp_path):
-    spec = _spec("rejax:PPO", algo="lagrangian", params={"lr": 0.5, "dual_every": 80})
+    spec = _spec("rejax:PPO", algo="lagrangian", params={"lr": 0.5, "update_every": 80})
     store = ResultsStore(tmp_path)
     _run(store, spec)
     curve = store.run(spec).curve()
@@ -244,7 +244,7 @@ def test_an_in_learner_rule_moves_inside_the_iteration(tmp_path):
     assert {row["lam"] for row in store.run(still).curve() if row["k"] == 0} == {0.0}
 
 
-CASES = [("rejax:PPO", "al-rl", None), ("rejax:SAC", "lagrangian", {"lr": 0.5, "dual_every": 80}),
+CASES = [("rejax:PPO", "al-rl", None), ("rejax:SAC", "lagrangian", {"lr": 0.5, "update_every": 80}),
          ("rejax:TD3", "al-rl", None), ("rejax:DDPG", "al-rl", None)]
 
 

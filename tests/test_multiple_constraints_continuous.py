@@ -86,8 +86,8 @@ class Killed(Exception):
 
 
 @pytest.mark.parametrize(("algo", "params", "learner", "kwargs"), [
-    ("lagrangian", {"lr": 0.05, "dual_every": 40}, "PPO", PPO),
-    ("pid-lagrangian", {"kp": 0.1, "ki": 0.05, "kd": 0.1, "every": 40}, "SAC", SAC),
+    ("lagrangian", {"lr": 0.05, "update_every": 40}, "PPO", PPO),
+    ("pid-lagrangian", {"kp": 0.1, "ki": 0.05, "kd": 0.1, "update_every": 40}, "SAC", SAC),
     ("al-rl", {"rho0": 1.0, "c_rho": 1.5, "lr": 0.05}, "SAC", SAC),
 ], ids=["PPO-per-rollout-lagrangian", "SAC-per-rollout-pid", "SAC-al-rl"])
 def test_two_constraint_runs_record_each_constraint_and_resume_exactly(tmp_path, algo, params, learner, kwargs):

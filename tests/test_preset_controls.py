@@ -12,7 +12,7 @@ def test_quick_runs_every_family_and_the_per_rollout_lagrangians_on_every_contin
                                                   "icrl/ConstrainedHalfCheetah-v0", "icrl/ConstrainedHighway-v0"}
     for exp in continuous:
         assert {algo["name"] for algo in exp["algo"]} == FAMILIES, exp["env"]
-        in_learner = [a for a in exp["algo"] if {"dual_every", "every"} & set(a.get("params", {}))]
+        in_learner = [a for a in exp["algo"] if {"update_every"} & set(a.get("params", {}))]
         assert sorted(a["name"] for a in in_learner) == ["lagrangian", "pid-lagrangian"], exp["env"]  # per-rollout both
         assert exp.get("smoke") is True, exp["env"]
     assert not any(exp.get("smoke") for exp in quick.experiments if exp["env"] == "icrl/Grid-v0")
@@ -34,7 +34,7 @@ def test_pendulum_runs_the_lam0_matched_lagrangian_for_each_rho0_on_both_costs()
     # the same families on both costs; the per-rollout Lagrangians on the continuous one only (to fit 45 minutes)
     assert [n for n in depth if n not in indicator] == ["pid-lagrangian"]
     assert sorted(set(indicator)) == sorted(set(depth) - {"pid-lagrangian"})
-    per_rollout = [a for a in experiments[1]["algo"] if {"dual_every", "every"} & set(a.get("params", {}))]
+    per_rollout = [a for a in experiments[1]["algo"] if {"update_every"} & set(a.get("params", {}))]
     assert sorted(a["name"] for a in per_rollout) == ["lagrangian", "pid-lagrangian"]
 
 
@@ -42,4 +42,5 @@ def test_linear_runs_the_per_rollout_lagrangians_beside_the_claims_configuration
     (exp,) = load_preset("linear").experiments
     assert sorted(a["name"] for a in exp["algo"]) == ["al-rl", "lagrangian", "lagrangian", "pid-lagrangian",
                                                        "reward-shaping"]  # unconstrained and safety layer cut (45 min)
-    assert [a["params"]["dual_every"] for a in exp["algo"] if "dual_every" in a.get("params", {})] == [1000]
+    per_rollout = [a for a in exp["algo"] if a["name"] == "lagrangian" and "update_every" in a.get("params", {})]
+    assert [a["params"]["update_every"] for a in per_rollout] == [1000]

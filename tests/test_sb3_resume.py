@@ -14,8 +14,8 @@ CASES = [
     ("safety-layer", {"pretrain_steps": 40, "epochs": 2}, "DDPG", {**TINY, "learning_starts": 30, "action_noise": "normal"}),
     ("lagrangian", {"lr": 0.01}, "PPO", {**TINY, "n_steps": 40, "n_epochs": 2}),
     # in-learner rules: a dual step every 40 training steps, from the episodes that ended in the window
-    ("lagrangian", {"lr": 0.5, "dual_every": 40}, "PPO", {**TINY, "n_steps": 40, "n_epochs": 2}),
-    ("pid-lagrangian", {"kp": 0.1, "ki": 0.05, "kd": 0.1, "every": 40}, "SAC",
+    ("lagrangian", {"lr": 0.5, "update_every": 40}, "PPO", {**TINY, "n_steps": 40, "n_epochs": 2}),
+    ("pid-lagrangian", {"kp": 0.1, "ki": 0.05, "kd": 0.1, "update_every": 40}, "SAC",
      {**TINY, "learning_starts": 60, "buffer_size": 1000}),
 ]
 
@@ -37,7 +37,7 @@ def _strip(rows: list[dict]) -> list[dict]:
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
 
 
-IDS = [c[2] + "-" + c[0] + ("-in-learner" if {"every", "dual_every"} & set(c[1]) else "") for c in CASES]
+IDS = [c[2] + "-" + c[0] + ("-in-learner" if {"update_every"} & set(c[1]) else "") for c in CASES]
 
 
 @pytest.mark.parametrize(("algo", "params", "learner", "kwargs"), CASES, ids=IDS)

@@ -459,11 +459,11 @@ def test_a_reference_that_names_no_run_is_refused(tmp_path, finished, capsys, re
 
 
 def test_a_reference_matches_with_the_defaults_a_spec_leaves_out(tmp_path):
-    body = _grid('name = "lagrangian"\ngrid = { dual_every = [0, 10] }',
-                 top='seeds = 1\nreference = { name = "lagrangian", params = { dual_every = 0, lam0 = 0.0 } }')
+    body = _grid('name = "lagrangian"\ngrid = { update_every = [0, 10] }',
+                 top='seeds = 1\nreference = { name = "lagrangian", params = { update_every = 0, lam0 = 0.0 } }')
     preset = load_preset(str(_preset(tmp_path, body)))
     defaults = ALGORITHMS.get("lagrangian").defaults
     specs = preset.expand(resolve=ALGORITHMS.resolve)
     assert [preset.is_reference(s, defaults) for s in specs] == [True, False]
-    assert "dual_every" not in specs[0].params  # at its default: left out of the spec (and of the run id)
-    assert preset.reference_label == "lagrangian dual_every=0 lam0=0"
+    assert "update_every" not in specs[0].params  # at its default: left out of the spec (and of the run id)
+    assert preset.reference_label == "lagrangian lam0=0 update_every=0"
