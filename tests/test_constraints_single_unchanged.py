@@ -1,6 +1,6 @@
-"""The single-constraint results stay what they were: the records of the `tabular` preset's first 3 seeds (45 runs,
-wall time aside) equal those in tests/data/tabular_records_v2.json, and no record of a one-constraint env carries a
-per-constraint field.
+"""The single-constraint results stay what they were: the records of the `tabular` preset's first 3 seeds (the 45 runs
+of the algorithms pinned, wall time aside) equal those in tests/data/tabular_records_v2.json, and no record of a
+one-constraint env carries a per-constraint field.
 
 The pin was written by commit a55a069 (whose records hashed to the digests of v1, the code from before constraints
 became vectors, on the Intel machine that ran its CI) on an AMD EPYC machine, floats at 12 significant digits. Exact
@@ -22,7 +22,8 @@ PINNED = json.loads((Path(__file__).parent / "data" / "tabular_records_v2.json")
 @pytest.fixture(scope="module")
 def tabular_store(tmp_path_factory) -> Path:
     results = tmp_path_factory.mktemp("pin") / "results"
-    assert main(["run", "tabular", "--results", str(results), "--quiet", "--executor", "serial", "--seeds", "3"]) == 0
+    pinned = [arg for algo in sorted({run["algo"] for run in PINNED.values()}) for arg in ("--algo", algo)]
+    assert main(["run", "tabular", "--results", str(results), "--quiet", "--executor", "serial", "--seeds", "3", *pinned]) == 0
     return results / "tabular"
 
 

@@ -30,6 +30,9 @@ FROZEN = json.loads((Path(__file__).parent / "data" / "claims_c1_c5.json").read_
 data) on each case of tests/_claims_cases.py and on the tabular preset at 2 seeds (tests/data/claims_c1_c5.json)."""
 PAPER = load_preset("_paper-claims").hypotheses
 REPRODUCING = ("tabular", "tabular2", "linear", "pendulum", "car-following", "cheetah", "highway", "paper", "quick")
+PER_STEP = load_preset("_per-step-baselines").hypotheses
+RUNNING_PER_STEP = ("tabular", "tabular2", "quick")
+"""The presets that run IPO and state-wise multipliers beside AL-RL (quick through its include of tabular)."""
 
 
 def _same_rows(got: pd.DataFrame, frozen: list[dict]) -> None:
@@ -57,8 +60,10 @@ def test_the_declared_c1_to_c5_give_todays_rows_on_the_tabular_preset(tmp_path: 
     """Every configuration of the tabular preset (its λ0 controls and reward shaping too) at 2 seeds, the report's
     resamples: claim, comparison, verdict, numbers and interval as the hard-coded claims gave them."""
     store = ResultsStore(tmp_path)
-    assert run_benchmark(load_preset("tabular").expand(seeds=2, resolve=ALGORITHMS.resolve), store, quiet=True).ok
-    frame = claims_frame(_labelled_as_frozen(runs_frame(store)), load_preset("tabular").hypotheses)
+    frozen_algos = ["lagrangian", "al-rl", "reward-shaping", "safety-layer"]  # the preset's algorithms when frozen
+    specs = load_preset("tabular").expand(algos=frozen_algos, seeds=2, resolve=ALGORITHMS.resolve)
+    assert run_benchmark(specs, store, quiet=True).ok
+    frame = claims_frame(_labelled_as_frozen(runs_frame(store)), PAPER)
     _same_rows(frame, FROZEN["tabular store, 2 seeds"])
     assert set(frame.claim) == {"C1", "C2", "C3", "C4", "C5"} and len(frame) == 23
 
@@ -66,7 +71,8 @@ def test_the_declared_c1_to_c5_give_todays_rows_on_the_tabular_preset(tmp_path: 
 def test_the_presets_that_reproduce_the_paper_declare_c1_to_c5_and_the_others_none() -> None:
     assert [h.id for h in PAPER] == ["C1", "C2", "C3", "C4", "C5"]
     for name in preset_names():
-        assert load_preset(name).hypotheses == (PAPER if name in REPRODUCING else ()), name
+        declared = (PAPER if name in REPRODUCING else ()) + (PER_STEP if name in RUNNING_PER_STEP else ())
+        assert load_preset(name).hypotheses == declared, name
     assert "_paper-claims" not in preset_names()  # a fragment to include, not a preset to run
     assert PAPER[3].b is not None and dict(PAPER[3].b.match) == {"lam0": "lam0 - rho0 / 2"}
 
@@ -150,7 +156,7 @@ kind = "trnd"
 
 def test_a_hypothesis_declared_twice_differently_is_a_mistake_and_a_shared_one_is_kept_once(tmp_path: Path) -> None:
     twice = load_preset(str(_preset(tmp_path, 'include = ["tabular", "_paper-claims"]\n')))
-    assert twice.hypotheses == PAPER
+    assert twice.hypotheses == PAPER + PER_STEP  # tabular's own (C1..C5, B1, B2), C1..C5 again kept once
     clash = OWN.replace('"H1"', '"C4"')
     with pytest.raises(PresetError, match="hypothesis `C4` is declared twice, differently"):
         load_preset(str(_preset(tmp_path, 'include = ["_paper-claims"]\n' + GRID + clash, "clash")))

@@ -106,7 +106,7 @@ def test_unknown_learner_and_learner_option(tmp_path, finished, capsys):
 
 def test_unknown_cli_filters(finished, capsys):
     err = _refused(finished, ["run", "tabular", "--algo", "al_rl"], capsys)
-    assert "--algo `al_rl` is not in preset `tabular`. Did you mean `al-rl`? Its algorithms: al-rl, lagrangian," in err
+    assert "--algo `al_rl` is not in preset `tabular`. Did you mean `al-rl`? Its algorithms: al-rl, ipo, lagrangian," in err
     err = _refused(finished, ["run", "tabular", "--env", "icrl/Grid-v1"], capsys)
     assert "--env `icrl/Grid-v1` is not in preset `tabular`. Did you mean `icrl/Grid-v0`? Its envs: icrl/Grid-v0." in err
 
