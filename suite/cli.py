@@ -8,7 +8,8 @@ import importlib.util
 import os
 import sys
 import traceback
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -204,6 +205,17 @@ def _cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
+@contextmanager
+def _writing_into(out: Path) -> Iterator[None]:
+    """A failed write into `out` (its checks passed) as one line with the path and the reason, not a traceback."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.filename is None or not Path(exc.filename).is_relative_to(out):
+            raise
+        raise OutputError(f"--out `{out}`: cannot write {exc.filename}: {exc.strerror or exc}") from exc
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from icrl_bench.reports.build import build_report
     from icrl_bench.reports.selection import preset_selection
@@ -212,12 +224,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     _writable_folder("--out", out)
     selection = preset_selection(args.benchmark) if args.benchmark else None  # a preset path names its benchmark
     _warn_unreadable(store, selection.benchmark if selection else args.benchmark)
-    try:
+    with _writing_into(out):
         written = build_report(store, out, benchmark=args.benchmark, all_runs=args.all_runs, imports=args.imports)
-    except OSError as exc:  # a write into --out failed (the checks above passed): the path and the reason, no traceback
-        if exc.filename is None or not Path(exc.filename).is_relative_to(out):
-            raise
-        raise OutputError(f"--out `{out}`: cannot write {exc.filename}: {exc.strerror or exc}") from exc
     for path in written:
         print(path)
     return 0
@@ -232,12 +240,8 @@ def _cmd_summary(args: argparse.Namespace) -> int:
     for name in args.benchmark or [None]:
         selection = preset_selection(name) if name else None  # a preset path names its benchmark
         _warn_unreadable(store, selection.benchmark if selection else name)
-    try:
+    with _writing_into(out):
         written = build_all(store, out, benchmarks=args.benchmark or (), imports=args.imports)
-    except OSError as exc:  # a write into --out failed (the checks above passed): the path and the reason, no traceback
-        if exc.filename is None or not Path(exc.filename).is_relative_to(out):
-            raise
-        raise OutputError(f"--out `{out}`: cannot write {exc.filename}: {exc.strerror or exc}") from exc
     for path in written:
         print(path)
     return 0
