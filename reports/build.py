@@ -146,13 +146,25 @@ def method(hypotheses: Sequence[Hypothesis]) -> list[tuple[str, str]]:
     return [*METHOD[:at], _claims_method(hypotheses), *METHOD[at:]]
 
 
+def _recorded_source(runs: pd.DataFrame, bench: str) -> str | None:
+    """The preset a benchmark's runs recorded as their origin (`origin_source`), where it can still be loaded."""
+    sources = runs.origin_source[runs.benchmark == bench].dropna() if "origin_source" in runs else pd.Series(dtype=object)
+    source = next((s for s in sources if s), None)
+    return source if source and (source in preset_names() or Path(source).is_file()) else None
+
+
 def _hypotheses(benchmark: str | None, selection: Selection | None,
-                benchmarks: Sequence[str]) -> dict[str, tuple[Hypothesis, ...]]:
-    """Each benchmark's declared hypotheses: the selected preset's, or a shipped preset's of that name when the report
-    covers the whole store (a benchmark of no shipped preset declares none)."""
+                runs: pd.DataFrame) -> dict[str, tuple[Hypothesis, ...]]:
+    """Each benchmark's declared hypotheses: the selected preset's; when the report covers the whole store, those of the
+    preset the runs recorded as their origin, else of a shipped preset of that name (else none)."""
     if selection is not None and benchmark is not None:
         return {selection.benchmark: load_preset(benchmark).hypotheses}
-    return {bench: load_preset(bench).hypotheses for bench in benchmarks if bench in preset_names()}
+    found = {}
+    for bench in runs.benchmark.unique():
+        source = _recorded_source(runs, bench) or (bench if bench in preset_names() else None)
+        if source is not None:
+            found[bench] = load_preset(source).hypotheses
+    return found
 
 
 def _distinct(declared: dict[str, tuple[Hypothesis, ...]]) -> list[Hypothesis]:
@@ -255,19 +267,26 @@ def _benchmark_notes(runs: pd.DataFrame) -> list[tuple[str, str]]:
     return lines + failed_lines(runs)
 
 
-def _references(selection: Selection | None, benchmarks: Sequence[str]) -> dict[str, tuple[frozenset[str], str]]:
-    """Each benchmark's reference (run ids, label) from its preset: the selected one, or a shipped preset of that name
-    when the report covers the whole store (a preset that cannot be expanded then simply has none)."""
+def _references(selection: Selection | None, runs: pd.DataFrame) -> dict[str, tuple[frozenset[str], str]]:
+    """Each benchmark's reference (run ids, label): the selected preset's; when the report covers the whole store, the
+    one the runs recorded in their origin, with a shipped preset of that name for runs from before origins (a preset
+    that cannot be expanded then simply has none)."""
     if selection is not None:
         return {selection.benchmark: (selection.reference_ids, selection.reference_label)}
     found = {}
-    for bench in benchmarks:
+    for bench in runs.benchmark.unique():
+        rows = runs[runs.benchmark == bench]
+        recorded = rows[rows.origin_reference.notna()] if "origin_reference" in rows else rows.iloc[:0]
+        ids = frozenset(recorded.run_id[recorded.origin_reference.astype(bool)])
+        label = next((lbl for lbl in recorded.get("origin_reference_label", ()) if lbl), "")
         try:
-            sel = preset_selection(bench)
+            sel = preset_selection(bench) if len(recorded) < len(rows) else None
         except SuiteError:
-            continue
+            sel = None
         if sel is not None and sel.reference_label:
-            found[bench] = (sel.reference_ids, sel.reference_label)
+            ids, label = ids | (sel.reference_ids - set(recorded.run_id)), label or sel.reference_label
+        if label:
+            found[bench] = (ids, label)
     return found
 
 
@@ -299,14 +318,14 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, a
     steps = total_env_steps(iters)
     runs = runs.assign(total_env_steps=runs.run_id.map(steps))
     runs = diagnostics_columns(store, runs.assign(smoke=_smoke(store, runs, benchmark if selection else None)), name)
-    declared = _hypotheses(benchmark, selection, runs.benchmark.unique())
+    declared = _hypotheses(benchmark, selection, runs)
     verdicts = pd.concat([claims_frame(runs[runs.benchmark == b], declared.get(b, ())) for b in runs.benchmark.unique()],
                          ignore_index=True)
     board = leaderboard(runs)
     curves, rollouts = curves_frame(store, runs, name), rollouts_frame(store, runs, name)
     # no aggregate from envs without a target (convergence undefined) or from budget-limited smoke runs
     targeted = runs[~runs.env_id.isin(undefined_envs(runs)) & ~runs.smoke]
-    references = _references(selection, runs.benchmark.unique())
+    references = _references(selection, runs)
     families = aggregate.family_frame(targeted)
     improvements = aggregate.improvement_frame(targeted, {b: ids for b, (ids, _) in references.items()})
     figdir, taken, sections, figures = out / "figures", set(), [], []

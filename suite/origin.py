@@ -31,6 +31,8 @@ class RunOrigin:
     """The preset's reference as the report names it ("" when it names none)."""
     overrides: tuple[str, ...] = ()
     """The `--set` overrides of the command that created the run."""
+    source: str = ""
+    """The preset file's absolute path, or a shipped preset's name, so a report can read the preset's hypotheses."""
     created: str = ""
 
     def to_dict(self) -> dict[str, Any]:
@@ -65,5 +67,5 @@ def origins(preset: Preset, located: Sequence[tuple[RunSpec, int, int]], default
                 preset=preset.name, where=preset.where(i, j), experiment=i + 1, entry=j + 1,
                 smoke=bool(preset.experiments[i].get("smoke", False)),
                 reference=preset.is_reference(spec, defaults.get(spec.algo, {})),
-                reference_label=preset.reference_label, overrides=tuple(overrides), created=now)
+                reference_label=preset.reference_label, overrides=tuple(overrides), source=preset.source, created=now)
     return out

@@ -115,6 +115,8 @@ class Preset:
     the matching configurations are pooled per env. None: no such table."""
     hypotheses: tuple[Hypothesis, ...] = ()
     """What the report judges (`[[hypothesis]]` tables, its includes' first): none, no claims."""
+    source: str = ""
+    """The preset file's absolute path, or a shipped preset's name: what `load_preset` loads it from again."""
 
     def is_reference(self, spec: RunSpec, defaults: Mapping[str, Any]) -> bool:
         """Whether `spec` is one of the reference's runs (`defaults`: the algorithm's parameter defaults)."""
@@ -610,7 +612,7 @@ def load_preset(name_or_path: str, _including: tuple[str, ...] = ()) -> Preset:
         executor = "serial"
     preset = Preset(name=name, description=data["description"] if _typed(data, "description", _TOP) else "",
                     seeds=seeds, experiments=tuple(experiments), origins=tuple(origins), executor=executor,
-                    reference=reference, hypotheses=tuple(hypotheses))
+                    reference=reference, hypotheses=tuple(hypotheses), source=str(path.resolve()) if path else name)
     if mistakes:
         raise PresetError(mistakes, preset, unchecked)
     return preset

@@ -137,9 +137,10 @@ def _origin_columns(origin: RunOrigin | None) -> dict[str, Any]:
     """`origin` (the preset entry that created the run), `origin_smoke`, `origin_reference`; None for a run created
     before runs recorded their origin (a report then reads the marks from the preset)."""
     if origin is None:
-        return {"origin": "", "origin_smoke": None, "origin_reference": None, "origin_reference_label": None}
+        return {"origin": "", "origin_smoke": None, "origin_reference": None, "origin_reference_label": None,
+                "origin_source": None}
     return {"origin": origin.where, "origin_smoke": origin.smoke, "origin_reference": origin.reference,
-            "origin_reference_label": origin.reference_label}
+            "origin_reference_label": origin.reference_label, "origin_source": origin.source}
 
 
 def runs_frame(store: ResultsStore, benchmark: str | None = None, run_ids: Collection[str] | None = None) -> pd.DataFrame:

@@ -104,3 +104,27 @@ def test_the_runs_table_carries_each_runs_origin(tmp_path):
     assert runs.origin_smoke.sum() == 2 and runs.origin_reference.sum() == 2
     al_rl = "[[experiment]] 2 (env icrl/Grid-v0), [[experiment.algo]] 1 (`al-rl`)"
     assert runs.origin.str.endswith(al_rl).sum() == 1
+
+
+OWN_HYPOTHESIS = """
+[[hypothesis]]
+id = "H1"
+says = "the Lagrangian from 0 violates less in training than from -1"
+kind = "pairwise"
+metrics = ["train_violation"]
+a = { algo = "lagrangian", params = { lam0 = 0.0 } }
+b = { algo = "lagrangian", params = { lam0 = -1.0 } }
+"""
+
+
+def test_a_report_of_a_custom_preset_store_without_benchmark_reads_its_reference_and_hypotheses(tmp_path):
+    """The runs recorded their preset, so the report needs no --benchmark to compare against the reference and judge
+    the preset's own hypothesis (before, it found neither for a preset that is not shipped)."""
+    path = tmp_path / "mine.toml"
+    path.write_text(PRESET + OWN_HYPOTHESIS)
+    results = tmp_path / "results"
+    assert main(["run", str(path), "--results", str(results), "--quiet", "--set", "budget.iterations=3"]) == 0
+    assert main(["report", str(results), "--out", str(tmp_path / "site")]) == 0
+    board = (tmp_path / "site" / "leaderboard.md").read_text()
+    assert "Probability that each configuration beats the preset's reference, lagrangian lam0=0" in board
+    assert "| H1 the Lagrangian from 0 violates less in training than from -1 | icrl/Grid-v0 |" in board
