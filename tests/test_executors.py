@@ -253,8 +253,8 @@ def test_sigkill_then_rerun_loses_nothing_and_recomputes_no_finished_run(tmp_pat
 def test_kill_9_at_random_moments_of_a_long_run_then_a_rerun_gives_the_uninterrupted_records(tmp_path: Path) -> None:
     """A kill can land mid-append (a torn last line), mid-checkpoint or between the two; each rerun resumes it."""
     preset = tmp_path / "long.toml"
-    preset.write_text('seeds = 1\n[[experiment]]\nenv = "icrl/Grid-v0"\nbudget = { iterations = 400 }\n'
-                      '  [[experiment.algo]]\n  name = "lagrangian"\n')
+    preset.write_text('seeds = 1\n[[experiment]]\nenv = "icrl/Grid-v0"\nbudget = { iterations = 2000 }\n'
+                      '  [[experiment.algo]]\n  name = "lagrangian"\n')  # ~2 ms an iteration: 4 kills land part-way
     results, rng = tmp_path / "results", random.Random(2026)
     store = ResultsStore(results)
     [spec] = _specs(preset)
@@ -272,7 +272,7 @@ def test_kill_9_at_random_moments_of_a_long_run_then_a_rerun_gives_the_uninterru
         _wait_unlocked(store, "long")
         kills.append(len(store.run(spec).records()))
         assert store.run(spec).problem() is None, store.run(spec).problem()
-    assert 0 < kills[0] < kills[-1] < 400, kills  # each kill landed part-way, later than the one before
+    assert 0 < kills[0] < kills[-1] < 2000, kills  # each kill landed part-way, later than the one before
     assert main(["run", str(preset), "--results", str(results), "--quiet"]) == 0
     reference = ResultsStore(tmp_path / "reference")
     assert run_benchmark(_specs(preset), reference, quiet=True).ok
