@@ -130,13 +130,16 @@ def forkserver_preload(specs: Sequence[RunSpec]) -> list[str]:
         preload += ["torch", "icrl_bench.baselines.sb3_solver"]
     if any(name.startswith("sbx:") for name in learners):
         preload.append("sbx")
+    if any(name.startswith("rejax:") for name in learners):  # JAX, flax and rejax: ~5 s a run otherwise
+        preload.append("icrl_bench.baselines.jax_solver")
     return preload
 
 
 def worker_environment(specs: Sequence[RunSpec]) -> dict[str, str]:
-    """The variables every worker starts with: one BLAS thread, and for SBX runs XLA's (see `jax_environment`)."""
+    """The variables every worker starts with: one BLAS thread, and for SBX and rejax runs XLA's (see
+    `jax_environment`)."""
     env = {var: "1" for var in THREAD_VARS}
-    if any(s.learner.lower().startswith("sbx:") for s in specs):
+    if any(s.learner.lower().startswith(("sbx:", "rejax:")) for s in specs):
         from icrl_bench.baselines.learners import jax_environment
 
         full = dict(os.environ)

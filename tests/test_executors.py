@@ -368,6 +368,10 @@ def test_workers_get_one_thread_and_the_learners_preloaded() -> None:
     assert env["OMP_NUM_THREADS"] == env["OPENBLAS_NUM_THREADS"] == "1" and env.get("JAX_PLATFORMS", "cpu") == "cpu"
     assert "--xla_cpu_multi_thread_eigen=false" in env.get("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
     assert "XLA_FLAGS" not in worker_environment(tabular)
+    rejax = [_deep(10, 1, 1, learner="rejax:PPO")]  # JAX and rejax imported once, in the server, with XLA's flags set
+    assert "icrl_bench.baselines.jax_solver" in forkserver_preload(rejax)
+    assert "icrl_bench.baselines.jax_solver" not in forkserver_preload([_deep(10, 1, 1, learner="sbx:SAC")])
+    assert "--xla_cpu_multi_thread_eigen=false" in worker_environment(rejax).get("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
 
 
 @dataclass
