@@ -6,23 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from _claims_cases import K
+from _claims_cases import run as _run
 from scipy import stats
 
 from icrl_bench.reports.claims import claim_rows, claims_frame, kendall_tau_b, trend
 from icrl_bench.suite.spec import load_preset
 
-K = 20
 SEEDS = 6
 PAPER = load_preset("_paper-claims").hypotheses
-
-
-def _run(algo: str, params: dict, seed: int, conv: float, violation: float, ret: float = 1.0,
-         final_violation: float = 0.0, env: str = "icrl/Grid-v0", **extra) -> dict:
-    label = " ".join([algo, *(f"{k}={v:g}" for k, v in sorted(params.items()))])
-    return {"benchmark": "b", "env_id": env, "algo": algo, "config": label, "params": params, "seed": seed,
-            "status": "done", "learner": "policy-iteration", "learner_kwargs": {}, "env_kwargs": {},
-            "budget_iterations": K, "convergence_iteration": conv, "cumulative_train_violation": violation,
-            "final_return": ret, "final_violation": final_violation, **extra}
 
 
 def _grid(conv_of, violation_of=None, return_of=None, seeds: int = SEEDS, lr: float = 0.01, **extra) -> list[dict]:
