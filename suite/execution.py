@@ -35,35 +35,31 @@ class _Rows:
     run: RunDir
     records: list[IterationRecord]
     old_curve: list[dict[str, Any]]
-    new_curve: list[dict[str, Any]] = field(default_factory=list)
+    new_curve: list[dict[str, Any]] = field(default_factory=list)  # this attempt's rows, written with their records
+    pending: list[dict[str, Any]] = field(default_factory=list)  # the rows logged since the last record
     first_k: int | None = None
-    unwritten: int = 0  # how many of the last rows of `new_curve` came after the last record
     rewritten: bool = False  # whether this attempt rewrote the logs yet (which also drops a torn tail of the last one)
 
-    def seen(self, k: int) -> None:
-        if self.first_k is None:
-            self.first_k = k
-
     def log_curve(self, row: dict[str, Any]) -> None:
-        self.seen(row.get("k", 0))
-        self.new_curve.append(row)
-        self.unwritten += 1
+        if self.first_k is None:
+            self.first_k = row.get("k", 0)
+        self.pending.append(row)
 
     def add(self, record: IterationRecord) -> None:
         """Write `record` (and the curve rows logged before it) to the run's logs."""
-        self.seen(record.k)
-        fresh = self.new_curve[len(self.new_curve) - self.unwritten:]
         if self.rewritten and self.records[-1].k == record.k - 1:
             self.records.append(record)
-            self.run.append_curve(fresh)
+            self.run.append_curve(self.pending)
             self.run.append_records([record])
         else:  # the attempt's first record, or one that repeats an iteration: rewrite both logs once
-            first = self.first_k if self.first_k is not None else record.k
+            first = record.k if self.first_k is None else self.first_k
+            self.first_k = first
             self.records = [r for r in self.records if r.k < record.k] + [record]
-            self.run.write_curve([r for r in self.old_curve if r.get("k", -1) < first] + self.new_curve)
+            self.run.write_curve([r for r in self.old_curve if r.get("k", -1) < first] + self.new_curve + self.pending)
             self.run.write_records(self.records)
             self.rewritten = True
-        self.unwritten = 0
+        self.new_curve += self.pending
+        self.pending = []
 
 
 class Terminated(KeyboardInterrupt):
