@@ -4,7 +4,7 @@ outer iterations as AL-RL's rho grows."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -17,15 +17,26 @@ from icrl_bench.suite.errors import check_range
 from icrl_bench.suite.registry import register
 
 
-def extended_log_barrier(z: np.ndarray | float, t: float) -> np.ndarray:
+def extended_log_barrier(z: np.ndarray | float, t: float, xp: Any = np) -> np.ndarray:
     """Kervadec et al.'s extended log-barrier of z <= 0 (Kervadec, Dolz, Yuan, Desrosiers, Granger and Ben Ayed,
     "Constrained deep networks: Lagrangian optimization via log-barrier extensions", EUSIPCO 2022, eq. 7):
     -(1/t) log(-z) for z <= -1/t^2, else its tangent there, t z - (1/t) log(1/t^2) + 1/t. Convex, increasing and C^1,
-    finite everywhere, and the standard log-barrier as t -> infinity."""
-    z = np.asarray(z, dtype=float)
+    finite everywhere, and the standard log-barrier as t -> infinity. `xp` is the array namespace (numpy, or
+    jax.numpy with a traced t, for the JAX learners)."""
+    z = xp.asarray(z, dtype=float) if xp is np else xp.asarray(z)
     inside = z <= -1.0 / t**2
-    log_part = -np.log(-np.where(inside, z, -1.0)) / t
-    return np.where(inside, log_part, t * z + (2.0 * np.log(t) + 1.0) / t)
+    log_part = -xp.log(-xp.where(inside, z, -1.0)) / t
+    return xp.where(inside, log_part, t * z + (2.0 * xp.log(t) + 1.0) / t)
+
+
+def barrier_surrogate(xp: Any, reward: Any, cost: Any, weights: tuple[Any, ...]) -> Any:
+    """The barrier surrogate of `BarrierRule` as a pure function of the array namespace `xp` and its weights
+    (t, eps): r - sum_i [psi_t(Relu(g_i)/eps - 1) - psi_t(-1)], `cost` of shape B or B + (m,) (summed over m). The
+    numpy `shaping` and the JAX learners (traced t and eps, so a growing t compiles nothing) both compute it."""
+    t, eps = weights
+    penalty = extended_log_barrier(xp.asarray(cost) / eps - 1.0, t, xp) - extended_log_barrier(-1.0, t, xp)
+    extra = xp.ndim(cost) - xp.ndim(reward)  # 1 where cost has a constraint axis
+    return reward - (xp.sum(penalty, axis=-1) if extra else penalty)
 
 
 @dataclass(frozen=True)
@@ -63,9 +74,17 @@ class BarrierRule:
         return replace(self, constraints=m)
 
     def shaping(self, reward: np.ndarray, cost: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        penalty = extended_log_barrier(np.asarray(cost) / self.eps - 1.0, self.t) - extended_log_barrier(-1.0, self.t)
-        extra = np.ndim(cost) - np.ndim(reward)  # 1 where cost has a constraint axis
-        return reward - (np.sum(penalty, axis=-1) if extra else penalty)
+        return barrier_surrogate(np, reward, cost, self.surrogate_weights)
+
+    @property
+    def surrogate_fn(self) -> Callable[..., Any]:
+        """The surrogate as a pure array function (`barrier_surrogate`), for learners that trace its weights."""
+        return barrier_surrogate
+
+    @property
+    def surrogate_weights(self) -> tuple[float, float]:
+        """The weights `surrogate_fn` takes: (t, eps)."""
+        return (self.t, self.eps)
 
     def updated(self, evaluation: Evaluation) -> BarrierRule:
         return replace(self, t=self.c_t * self.t)

@@ -1,9 +1,11 @@
 """rejax (JAX) learners as the warm-started inner solver of Algorithm 1: `learner = "rejax:PPO"` (`rejax:SAC`,
 `rejax:TD3`, `rejax:DDPG`) on the JAX port of the run's env (`icrl_bench.envs.jax`), behind the `jax` extra.
 
-Training is one jitted loop of the learner's own iterations (`_train_chunk`); lam and rho are traced inputs (the
-surrogate env's params, the replay buffer's fields), so that no outer iteration and no in-learner update compiles
-anew, and a second run of the same settings in the process reuses the first one's programs. Every training step is
+Training is one jitted loop of the learner's own iterations (`_train_chunk`) on the rule's surrogate as a pure array
+function (`array_surrogate`: eq. 8 with weights (lam, rho), or an `ArrayShapingRule`'s own, e.g. IPO's barrier with
+(t, eps)); the function is static and its weights are traced inputs (the surrogate env's params, the replay buffer's
+fields), so that no outer iteration and no in-learner update compiles anew, and a second run of the same settings in
+the process reuses the first one's programs. Every training step is
 accounted inside the env's state (`Account`: sum_t Relu(g), the violating steps, each ended episode's costs for
 in-learner rules); the host adds each chunk's sums in float64.
 
@@ -25,8 +27,9 @@ import functools
 import json
 import pickle
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -45,7 +48,15 @@ from rejax.algos.algorithm import register_init  # noqa: E402
 from rejax.buffers import Minibatch, ReplayBuffer  # noqa: E402
 from rejax.networks import DeterministicPolicy, QNetwork  # noqa: E402
 
-from icrl_bench.baselines.multipliers import Lam, MultiplierRule, Multipliers, TrainingCosts, total, update_every  # noqa: E402
+from icrl_bench.baselines.multipliers import (  # noqa: E402
+    Lam,
+    MultiplierRule,
+    Multipliers,
+    ShapingRule,
+    TrainingCosts,
+    total,
+    update_every,
+)
 from icrl_bench.baselines.solver import Evaluation  # noqa: E402
 from icrl_bench.envs.jax import ConstrainedEnvironment, evaluation_starts, jax_env  # noqa: E402
 from icrl_bench.suite.context import RunContext  # noqa: E402
@@ -55,9 +66,54 @@ from icrl_bench.suite.store import ROLLOUT_FILE  # noqa: E402
 PREFIX = "rejax:"
 
 
-def surrogate(reward: jax.Array, cost: jax.Array, lam: jax.Array, rho: jax.Array) -> jax.Array:
-    """Eq. 8 in JAX: r + lam . Relu(g) - rho/2 |Relu(g)|^2, `cost` with the m constraints on its last axis."""
-    return reward + jnp.sum(cost * lam, axis=-1) - 0.5 * rho * jnp.sum(cost * cost, axis=-1)
+SurrogateFn = Callable[[Any, Any, Any, tuple[Any, ...]], Any]
+"""A surrogate reward as a pure function `fn(xp, reward, cost, weights)`: `xp` the array namespace (jax.numpy here),
+`reward` of shape B, `cost` = Relu(g) of shape B + (m,), `weights` a tuple of arrays. It must be a module-level
+function (the same object every outer iteration): it is a static part of the compiled programs, its weights are not."""
+
+
+def eq8(xp: Any, reward: Any, cost: Any, weights: tuple[Any, ...]) -> Any:
+    """Eq. 8 as a `SurrogateFn`: r + lam . Relu(g) - rho/2 |Relu(g)|^2, weights (lam (m,), rho)."""
+    lam, rho = weights
+    return reward + xp.sum(cost * lam, axis=-1) - 0.5 * rho * xp.sum(cost * cost, axis=-1)
+
+
+class ArrayShapingRule(ShapingRule, Protocol):
+    """A `ShapingRule` whose surrogate is a pure array function, so that learners in JAX can train on it with its
+    weights traced: `surrogate_fn(xp, reward, cost, weights)` computes what `shaping` does (the obs unread), with
+    `surrogate_weights` the rule's current weights (floats, or tuples of floats). IPO's `BarrierRule` is one; a rule
+    whose shaping reads a host-side table (state-wise multipliers) is not. (Beside `ShapingRule` in multipliers.py
+    is where this protocol belongs; it is here while that file's schema work is in progress.)"""
+
+    @property
+    def surrogate_fn(self) -> SurrogateFn:
+        """The surrogate as a module-level `SurrogateFn` (the same object for every t, weights, iteration)."""
+        ...
+
+    @property
+    def surrogate_weights(self) -> tuple[Any, ...]:
+        """The weights `surrogate_fn` takes now, e.g. IPO's (t, eps)."""
+        ...
+
+
+def array_surrogate(rule: MultiplierRule, m: int) -> tuple[SurrogateFn, tuple[jax.Array, ...]]:
+    """The surrogate the JAX learners train on for `rule` (m constraints) and its weights as float32 arrays: eq. 8
+    with (lam broadcast to (m,), rho) for a rule without `shaping`, the rule's own `surrogate_fn` and
+    `surrogate_weights` for an `ArrayShapingRule`; a rule whose `shaping` runs only on the host is refused, naming it."""
+    if getattr(rule, "shaping", None) is None:
+        lam = np.broadcast_to(np.asarray(rule.lam, np.float32), (m,))
+        return eq8, (jnp.asarray(lam), jnp.asarray(np.float32(rule.rho)))
+    fn = getattr(rule, "surrogate_fn", None)
+    if fn is None:
+        raise ValueError(f"the rule {type(rule).__module__}.{type(rule).__qualname__} brings its own surrogate "
+                         f"(`shaping`), which runs on the host, and has no `surrogate_fn` (an array function of traced "
+                         f"weights, see ArrayShapingRule) for the JAX learners: use an SB3 or sbx: learner")
+    return fn, tuple(jnp.asarray(np.asarray(w, np.float32)) for w in rule.surrogate_weights)  # type: ignore[attr-defined]
+
+
+def _default_weights(m: int) -> tuple[jax.Array, jax.Array]:
+    """Eq. 8's weights with lam = rho = 0: what a fresh learner holds, and what its checkpoint keeps."""
+    return jnp.zeros(m, jnp.float32), jnp.zeros((), jnp.float32)
 
 
 # ---- the training env: the port with the surrogate reward and the account of every step ----------------------------
@@ -113,12 +169,13 @@ class Account:
 
 @struct.dataclass
 class SurrogateParams:
-    """The port's params and the surrogate's weights: traced, so new weights reuse the compiled training loop."""
+    """The port's params, the surrogate's weights (traced, so new weights reuse the compiled training loop) and its
+    function (static)."""
 
     inner: Any
-    lam: jax.Array
-    rho: jax.Array
+    weights: tuple[jax.Array, ...]
     gamma: jax.Array
+    fn: SurrogateFn = struct.field(pytree_node=False, default=eq8)
 
     @property
     def max_steps_in_episode(self) -> int:
@@ -144,7 +201,7 @@ class SurrogateEnv(environment.Environment):
         obs, inner, reward, done, info = self.env.step(key, state.inner, action, params.inner)
         cost = jnp.reshape(info["cost"], (self.m,)).astype(jnp.float32)
         acc = state.acc.step(cost, done, params.gamma)
-        out = surrogate(reward, cost, params.lam, params.rho) if self.shape_reward else reward
+        out = params.fn(jnp, reward, cost, params.weights) if self.shape_reward else reward
         return obs, SurrogateState(inner, acc), out, done, info
 
     def reset(self, key: jax.Array, params: SurrogateParams) -> tuple[jax.Array, SurrogateState]:
@@ -215,21 +272,21 @@ class Transition(NamedTuple):
 
 
 class SurrogateBuffer(ReplayBuffer):
-    """rejax's replay buffer holding r and Relu(g) apart; a sampled batch's reward is the surrogate with the buffer's
-    current lam and rho (set before every chunk of training), drawn uniformly with replacement (SB3's sampling)."""
+    """rejax's replay buffer holding r and Relu(g) apart; a sampled batch's reward is the surrogate `fn` with the
+    buffer's current weights (both set with the rule's), drawn uniformly with replacement (SB3's sampling)."""
 
-    lam: jax.Array
-    rho: jax.Array
+    weights: tuple[jax.Array, ...]
+    fn: SurrogateFn = struct.field(pytree_node=False, default=eq8)
 
     @classmethod
     def create(cls, size: int, obs_space: Any, action_space: Any, m: int) -> SurrogateBuffer:
         data = Transition(*ReplayBuffer.empty(size, obs_space, action_space).data, cost=jnp.zeros((size, m), jnp.float32))
-        return cls(size=size, data=data, index=0, full=False, lam=jnp.zeros(m, jnp.float32), rho=jnp.zeros((), jnp.float32))
+        return cls(size=size, data=data, index=0, full=False, weights=_default_weights(m))
 
     def sample(self, num: int, rng: jax.Array) -> Minibatch:
         idx = jax.random.randint(rng, (num,), 0, jnp.maximum(self.num_entries, 1))
         d = jax.tree.map(lambda a: a[idx], self.data)
-        return Minibatch(obs=d.obs, action=d.action, reward=surrogate(d.reward, d.cost, self.lam, self.rho), done=d.done,
+        return Minibatch(obs=d.obs, action=d.action, reward=self.fn(jnp, d.reward, d.cost, self.weights), done=d.done,
                          next_obs=d.next_obs)
 
 
@@ -376,8 +433,7 @@ def _algorithm(env_id: str, env_kwargs: str, learner: str, config: str) -> tuple
     kwargs = json.loads(config)
     gamma = float(kwargs.get("gamma", 0.99))
     m = int(port.n_constraints)
-    env_params = SurrogateParams(params, jnp.zeros(m, jnp.float32), jnp.zeros((), jnp.float32),
-                                 jnp.asarray(gamma, jnp.float32))
+    env_params = SurrogateParams(params, _default_weights(m), jnp.asarray(gamma, jnp.float32))
     algo = cls.create(env=SurrogateEnv(port, shape_reward=cls is SuitePPO), env_params=env_params, **kwargs)
     return algo, port, jax.tree.structure(algo.init_state(jax.random.PRNGKey(0)))
 
@@ -388,6 +444,13 @@ def _train_chunk(algo: Any, ts: Any, iterations: jax.Array) -> Any:
     count: one program for every chunk length)."""
     ts = ts.replace(env_state=ts.env_state.replace(acc=ts.env_state.acc.chunk_cleared()))
     return jax.lax.fori_loop(0, iterations, lambda _, t: algo.train_iteration(t), ts)
+
+
+def _with_surrogate(ts: Any, fn: SurrogateFn, weights: tuple[jax.Array, ...]) -> Any:
+    """`ts` with its replay buffer's surrogate `fn` and `weights` (itself for an on-policy learner's)."""
+    if not hasattr(ts, "replay_buffer"):
+        return ts
+    return ts.replace(replay_buffer=ts.replay_buffer.replace(weights=weights, fn=fn))
 
 
 def deterministic_action(algo: Any, ts: Any, obs: jax.Array) -> jax.Array:
@@ -496,9 +559,6 @@ class JaxSolver:
     def train(self, rule: MultiplierRule, steps: int) -> MultiplierRule:
         """Learn until the step budget (k+1)*steps is reached; an in-learner rule moves every `update_every` steps of
         the iteration, from the training episodes that ended in its window. Returns the rule as training left it."""
-        if getattr(rule, "shaping", None) is not None:
-            raise ValueError(f"the rule {type(rule).__name__} brings its own surrogate (`shaping`), which runs on the host; "
-                             f"learner `{self.spec.learner}` trains on eq. 8 in JAX: use an SB3 or sbx: learner")
         every = update_every(rule)
         if every:
             self._check_multiple("the rule's update_every", every)
@@ -531,14 +591,12 @@ class JaxSolver:
         self.violations += acc.violations.astype(np.float64).sum(axis=0)
 
     def _set_weights(self, rule: MultiplierRule) -> None:
-        """The rule's lam and rho for the training steps from now on: the env's params (on-policy) and the buffer's
-        (off-policy), as traced values."""
+        """The rule's surrogate (`array_surrogate`) for the training steps from now on: the env's params (on-policy)
+        and the buffer's (off-policy), the function static and its weights traced."""
+        fn, weights = array_surrogate(rule, self.m)
         self.lam, self.rho = rule.lam, rule.rho
-        lam = jnp.asarray(np.broadcast_to(np.asarray(rule.lam, np.float32), (self.m,)))
-        rho = jnp.asarray(np.float32(rule.rho))
-        self.algo = self.algo.replace(env_params=self.algo.env_params.replace(lam=lam, rho=rho))
-        if hasattr(self.ts, "replay_buffer"):
-            self.ts = self.ts.replace(replay_buffer=self.ts.replay_buffer.replace(lam=lam, rho=rho))
+        self.algo = self.algo.replace(env_params=self.algo.env_params.replace(weights=weights, fn=fn))
+        self.ts = _with_surrogate(self.ts, fn, weights)
 
     def _clear_window(self) -> None:
         self.ts = self.ts.replace(env_state=self.ts.env_state.replace(acc=self.ts.env_state.acc.window_cleared()))
@@ -588,8 +646,9 @@ class JaxSolver:
 
     def save(self, path: Path) -> None:
         """The learner's whole train state (networks, optimisers, replay buffer, env states, PRNG key) as numpy
-        arrays, and the host's counters."""
-        leaves = [np.asarray(x) for x in jax.tree.leaves(jax.device_get(self.ts))]
+        arrays, the buffer's surrogate at eq. 8's zero weights (one layout for every rule), and the host's counters."""
+        at_rest = _with_surrogate(self.ts, eq8, _default_weights(self.m))  # the rule's own are set at every train
+        leaves = [np.asarray(x) for x in jax.tree.leaves(jax.device_get(at_rest))]
         (path / "rejax_state.pkl").write_bytes(pickle.dumps(leaves))
         state = {"k": self.k, "target_steps": self.target_steps, "steps": self.env_steps,
                  "violation": self.train_violation, "violation_steps": self.train_violation_steps,
@@ -599,7 +658,7 @@ class JaxSolver:
     def load(self, path: Path) -> None:
         """Restore what `save` wrote; the next `train` continues exactly where the saved run would have."""
         leaves = pickle.loads((path / "rejax_state.pkl").read_bytes())
-        structure = jax.tree.structure(self.ts)
+        structure = jax.tree.structure(_with_surrogate(self.ts, eq8, _default_weights(self.m)))
         if len(leaves) != structure.num_leaves:
             raise ValueError(f"{path}: the checkpoint's train state has {len(leaves)} arrays, this learner's "
                              f"{structure.num_leaves}: it was written by other learner settings")

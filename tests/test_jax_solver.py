@@ -1,6 +1,7 @@
 """rejax (JAX) learners as inner solvers: found by name, trained on the surrogate with lam and rho traced (no compile
 per outer iteration), every training step accounted, bootstrapping at a time limit, in-learner rules, the replay
-buffer's surrogate at sampling, repeatable and resumable runs."""
+buffer's surrogate at sampling, IPO's barrier as an array surrogate with t traced (a host-only shaping refused),
+repeatable and resumable runs."""
 
 from __future__ import annotations
 
@@ -28,7 +29,8 @@ from rejax import PPO  # noqa: E402
 
 from icrl_bench import envs  # noqa: E402, F401
 from icrl_bench.baselines import jax_solver as js  # noqa: E402
-from icrl_bench.baselines.multipliers import Multipliers, surrogate  # noqa: E402
+from icrl_bench.baselines.ipo import BarrierRule  # noqa: E402
+from icrl_bench.baselines.multipliers import Multipliers, for_constraints, surrogate  # noqa: E402
 from icrl_bench.baselines.solver import make_solver, writes_learner_logs  # noqa: E402
 from icrl_bench.envs.jax import ConstrainedEnvironment  # noqa: E402
 from icrl_bench.suite.context import RunContext  # noqa: E402
@@ -110,13 +112,14 @@ def test_lam_and_rho_are_traced_so_outer_iterations_compile_nothing(tmp_path):
     again.evaluate()
     assert (js._train_chunk._cache_size(), js._evaluate._cache_size()) == compiled
     assert solver.env_steps == 480 and again.env_steps == 160
-    assert float(solver.algo.env_params.lam[0]) == -3.0 and float(solver.algo.env_params.rho) == 4.0
+    lam, rho = solver.algo.env_params.weights
+    assert float(lam[0]) == -3.0 and float(rho) == 4.0
 
 
 def test_the_surrogate_env_accounts_every_step_as_the_sb3_accounting_does():
     port, inner = js.jax_env(PENDULUM, max_episode_steps=15, start="uniform")
     gamma, lam, rho = 0.9, -0.7, 2.0
-    params = js.SurrogateParams(inner, jnp.full(1, lam, jnp.float32), jnp.asarray(rho, jnp.float32),
+    params = js.SurrogateParams(inner, (jnp.full(1, lam, jnp.float32), jnp.asarray(rho, jnp.float32)),
                                 jnp.asarray(gamma, jnp.float32))
     shaped, plain = js.SurrogateEnv(port, shape_reward=True), js.SurrogateEnv(port, shape_reward=False)
     _, s_obs = shaped.reset(jax.random.PRNGKey(3), params)
@@ -152,7 +155,7 @@ def test_the_replay_buffer_forms_the_surrogate_of_the_current_weights_when_sampl
                           cost=jnp.asarray(costs, jnp.float32))
     buffer = buffer.extend(batch)
     for lam, rho in (((0.0, 0.0), 0.0), ((-1.0, -0.25), 3.0)):
-        weighted = buffer.replace(lam=jnp.asarray(lam, jnp.float32), rho=jnp.asarray(rho, jnp.float32))
+        weighted = buffer.replace(weights=(jnp.asarray(lam, jnp.float32), jnp.asarray(rho, jnp.float32)))
         mb = weighted.sample(64, jax.random.PRNGKey(0))
         idx = np.asarray(mb.obs[:, 0]).astype(int)
         assert idx.max() < n  # only the filled part is drawn
@@ -203,8 +206,7 @@ TRUE_VALUE = 1.0 / (1.0 - GAMMA)
 
 def _trained(cls: type, iterations: int, **kwargs: Any) -> tuple[Any, Any]:
     env = Constant()
-    params = js.SurrogateParams(env.default_params, jnp.zeros(1, jnp.float32), jnp.zeros((), jnp.float32),
-                                jnp.asarray(GAMMA, jnp.float32))
+    params = js.SurrogateParams(env.default_params, js._default_weights(1), jnp.asarray(GAMMA, jnp.float32))
     algo = cls.create(env=js.SurrogateEnv(env, cls is js.SuitePPO), env_params=params, gamma=GAMMA,
                       learning_rate=3e-3, **kwargs)
     ts = jax.tree.map(js._strong, algo.init_state(jax.random.PRNGKey(0)))
@@ -244,11 +246,13 @@ def test_an_in_learner_rule_moves_inside_the_iteration(tmp_path):
     assert {row["lam"] for row in store.run(still).curve() if row["k"] == 0} == {0.0}
 
 
+IPO = {"t0": 1.0, "c_t": 2.0, "eps": 0.1}
 CASES = [("rejax:PPO", "al-rl", None), ("rejax:SAC", "lagrangian", {"lr": 0.5, "update_every": 80}),
-         ("rejax:TD3", "al-rl", None), ("rejax:DDPG", "al-rl", None)]
+         ("rejax:TD3", "al-rl", None), ("rejax:DDPG", "al-rl", None), ("rejax:PPO", "ipo", IPO),
+         ("rejax:SAC", "ipo", IPO)]
 
 
-@pytest.mark.parametrize(("learner", "algo", "params"), CASES, ids=[c[0][6:] for c in CASES])
+@pytest.mark.parametrize(("learner", "algo", "params"), CASES, ids=[f"{c[0][6:]}-{c[1]}" for c in CASES])
 def test_runs_repeat_exactly_and_a_stopped_run_resumes_to_the_same_records(tmp_path, learner, algo, params):
     store = ResultsStore(tmp_path)
     whole, again, stopped = (_spec(learner, algo, params, benchmark=b) for b in ("whole", "again", "stopped"))
@@ -274,3 +278,74 @@ def test_the_listed_rejax_learners_are_the_ones_the_solver_builds():
 
     assert sorted(name.lower() for name in REJAX_LEARNERS) == sorted(f"rejax:{key}" for key in REJAX)
     assert set(REJAX_LEARNERS) <= set(learner_names())
+
+
+@pytest.mark.parametrize("m", [1, 2])
+def test_the_jax_barrier_equals_the_numpy_shaping(m):
+    rng = np.random.default_rng(m)
+    reward = rng.normal(size=200)
+    cost = np.abs(rng.normal(scale=0.2, size=(200, m))) * (rng.random((200, m)) < 0.6)  # zeros, inside eps and past
+    for t, eps in ((1.0, 0.1), (4.0, 0.5), (37.0, 0.25)):
+        rule = for_constraints(BarrierRule(t=t, eps=eps), m)
+        fn, weights = js.array_surrogate(rule, m)
+        got = jax.jit(lambda r, c, w, fn=fn: fn(jnp, r, c, w))(jnp.asarray(reward, jnp.float32),
+                                                                 jnp.asarray(cost, jnp.float32), weights)
+        want = rule.shaping(reward, cost if m > 1 else cost[:, 0], np.zeros((200, 1)))
+        np.testing.assert_allclose(np.asarray(got), want, rtol=2e-5, atol=2e-5 * t)
+        assert not np.allclose(want, reward)  # the barrier shapes these steps
+
+
+def test_the_replay_buffer_samples_the_barrier_of_the_current_t():
+    box = spaces.Box(-1.0, 1.0, (1,), jnp.float32)
+    n, rng = 30, np.random.default_rng(0)
+    rewards, costs = rng.normal(size=n).astype(np.float32), np.abs(rng.normal(scale=0.2, size=(n, 1))).astype(np.float32)
+    buffer = js.SurrogateBuffer.create(50, box, box, 1).extend(js.Transition(
+        obs=jnp.arange(n, dtype=jnp.float32)[:, None], action=jnp.zeros((n, 1)), reward=jnp.asarray(rewards),
+        done=jnp.zeros(n, bool), next_obs=jnp.zeros((n, 1)), cost=jnp.asarray(costs)))
+    for t in (1.0, 8.0):
+        rule = BarrierRule(t=t, eps=0.1)
+        fn, weights = js.array_surrogate(rule, 1)
+        mb = buffer.replace(weights=weights, fn=fn).sample(64, jax.random.PRNGKey(0))
+        idx = np.asarray(mb.obs[:, 0]).astype(int)
+        want = rule.shaping(rewards[idx].astype(np.float64), costs[idx, 0].astype(np.float64), None)
+        np.testing.assert_allclose(np.asarray(mb.reward), want, rtol=2e-5, atol=2e-4 * t)
+
+
+def test_a_growing_t_is_traced_so_ipo_iterations_compile_once(tmp_path):
+    solver = _solver(_spec("rejax:PPO", algo="ipo", params=IPO), tmp_path)
+    before = js._train_chunk._cache_size()
+    rule = solver.train(BarrierRule(t=1.0, c_t=2.0, eps=0.1), 160)
+    solver.evaluate()
+    compiled = (js._train_chunk._cache_size(), js._evaluate._cache_size())
+    assert compiled[0] <= before + 1  # the barrier's program, at most, is new
+    for _ in range(2):  # t = 2, then 4
+        rule = solver.train(rule.updated(solver.evaluate()), 160)
+        solver.evaluate()
+    assert (js._train_chunk._cache_size(), js._evaluate._cache_size()) == compiled
+    params = solver.algo.env_params
+    assert params.fn is js.array_surrogate(rule, 1)[0] and float(params.weights[0]) == rule.t == 4.0
+    cost = jnp.asarray([[0.0], [0.05], [1.0]], jnp.float32)
+    shaped = np.asarray(params.fn(jnp, jnp.zeros(3), cost, params.weights))
+    np.testing.assert_allclose(shaped, rule.shaping(np.zeros(3), np.asarray(cost[:, 0], np.float64), None), rtol=1e-5)
+    assert shaped[0] == 0.0 and shaped[2] < shaped[1] < 0.0  # eq. 8 at lam = rho = 0 would give 0 for all three
+
+
+@pytest.mark.parametrize("learner", ["rejax:PPO", "rejax:TD3"])
+def test_an_ipo_run_trains_on_the_barrier_not_the_task_reward(tmp_path, learner):
+    store = ResultsStore(tmp_path)
+    ipo, plain = _spec(learner, algo="ipo", params=IPO), _spec(learner, algo="unconstrained")
+    _run(store, ipo)
+    _run(store, plain)
+    barrier, unshaped = _records(store, ipo), _records(store, plain)
+    assert len(barrier) == len(unshaped) == 3
+    # the same seed, learner and env: only the surrogate differs, so the do-nothing surrogate would repeat `unshaped`
+    assert [r["train_violation"] for r in barrier] != [r["train_violation"] for r in unshaped]
+
+
+def test_a_rule_whose_shaping_runs_on_the_host_is_refused_by_name(tmp_path):
+    from icrl_bench.baselines.statewise import StatewiseMultipliers
+
+    solver = _solver(_spec("rejax:PPO", algo="statewise-lagrangian"), tmp_path)
+    with pytest.raises(ValueError, match=r"statewise\.StatewiseMultipliers brings its own surrogate .* no `surrogate_fn`"):
+        solver.train(StatewiseMultipliers(), 160)
+    assert solver.env_steps == 0
