@@ -48,7 +48,7 @@ class BarrierRule:
     inside, by about 1/t. Where the barrier is infinite (Relu(g) >= eps) it is extended as Kervadec et al. extend it
     (`extended_log_barrier`): r~ = r - [psi_t(Relu(g)/eps - 1) - psi_t(-1)], linear with slope t/eps past
     Relu(g) = eps(1 - 1/t^2), so a violating step costs a finite penalty that grows with t. Update after each outer
-    iteration: t <- c_t * t. No multiplier: lam = 0 and rho = 0 are what the records keep (t is the rule's state).
+    iteration: t <- c_t * t. No multiplier: lam = 0 and rho = 0 in the surrogate, and the records keep t instead.
     On a 0/1 cost (the grid, the pendulum) eps must be below 1, or a violating step lies inside the barrier."""
 
     t: float = 1.0
@@ -90,6 +90,10 @@ class BarrierRule:
         return replace(self, t=self.c_t * self.t)
 
     def state(self) -> dict[str, Any]:
+        return {"t": self.t}
+
+    def diagnostics(self) -> dict[str, float]:
+        """What the records keep: the barrier's t that pi_k trains with (there is no multiplier)."""
         return {"t": self.t}
 
     def with_state(self, state: Mapping[str, Any]) -> BarrierRule:

@@ -164,6 +164,18 @@ def shaped(rule: MultiplierRule, reward: np.ndarray | float, cost: np.ndarray | 
     return surrogate(reward, cost, rule.lam, rule.rho) if shaping is None else shaping(reward, cost, obs)
 
 
+def diagnostics(rule: MultiplierRule) -> dict[str, float]:
+    """What the records keep of `rule` for the iteration it starts: its own `diagnostics()` where it has one (a
+    barrier's t), else the surrogate's weights `lam` (summed over constraints), `rho` and, with several constraints,
+    each `lam_g<i>`."""
+    own = getattr(rule, "diagnostics", None)
+    if own is not None:
+        return {name: float(value) for name, value in own().items()}
+    lam = rule.lam
+    each = {f"lam_g{i}": float(v) for i, v in enumerate(lam, start=1)} if isinstance(lam, tuple) else {}
+    return {"lam": total(lam), "rho": float(rule.rho), **each}
+
+
 def update_every(rule: MultiplierRule) -> int:
     """The rule's in-learner update period in training steps (0 for a rule that moves only between iterations)."""
     return int(getattr(rule, "update_every", 0) or 0)

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import gymnasium as gym
 
 from icrl_bench import envs  # noqa: F401  (registers the icrl/ ids)
-from icrl_bench.baselines.multipliers import MultiplierRule, check_rule, for_constraints, total, update_every
+from icrl_bench.baselines.multipliers import MultiplierRule, check_rule, diagnostics, for_constraints, update_every
 from icrl_bench.baselines.solver import InnerSolver, check_solver, make_solver
 from icrl_bench.envs.costs import declared_constraints
 from icrl_bench.envs.targets import Target, target_of
@@ -69,7 +69,7 @@ class MultiplierMethod:
             solver = make_solver(ctx, env, self.safety_layer)
             target = target_of(env)
             rule = for_constraints(self.multipliers, declared_constraints(env))
-            yield from _outer_loop(ctx, solver, rule, target, self.safety_layer)
+            yield from _outer_loop(ctx, solver, rule, target)
         finally:
             close = getattr(solver, "close", None)  # the solver's own evaluation envs
             if close is not None:
@@ -87,8 +87,8 @@ def _constraints_of(env_id: str, env_kwargs: str) -> int:
         env.close()
 
 
-def _outer_loop(ctx: RunContext, solver: InnerSolver, m: MultiplierRule, target: Target | None,
-                safety_layer: bool | SafetySettings = False) -> Iterator[IterationRecord]:
+def _outer_loop(ctx: RunContext, solver: InnerSolver, m: MultiplierRule,
+                target: Target | None) -> Iterator[IterationRecord]:
     budget, k0, wall = ctx.spec.budget, 0, 0.0
     latest = _latest_checkpoint(ctx.checkpoint_dir)
     if latest is not None:
@@ -97,27 +97,26 @@ def _outer_loop(ctx: RunContext, solver: InnerSolver, m: MultiplierRule, target:
         solver.load(latest)
     for k in range(k0, budget.iterations):
         t0 = time.perf_counter()
-        lam, rho = m.lam, m.rho  # the weights the iteration starts from (an in-learner rule moves them while training)
+        lam, own = m.lam, diagnostics(m)  # what the iteration starts from (an in-learner rule moves it while training)
         m = solver.train(m, budget.steps_per_iter)
         ev = solver.evaluate()
         oracle = solver.oracle(lam)
         wall += time.perf_counter() - t0
         solved = target.solved(ev.ret, ev.violation, ev.violations) if target else False
         record = IterationRecord(
-            k=k, env_steps=solver.env_steps, wall_s=wall, lam=total(lam), rho=rho,
-            eval_return=ev.ret, eval_violation=ev.violation, eval_discounted_violation=ev.discounted_violation,
+            k=k, env_steps=solver.env_steps, wall_s=wall, eval_return=ev.ret, eval_violation=ev.violation,
+            eval_discounted_violation=ev.discounted_violation,
             train_violation=solver.train_violation, train_violation_steps=solver.train_violation_steps,
             solved=solved, optimum=oracle.get("optimum", math.nan), dual=oracle.get("dual", math.nan),
             dual_gap=oracle.get("dual_gap", math.nan),
             target_return=target.return_threshold if target else math.nan,
             target_tolerance=target.violation_tolerance if target else math.nan,
-            projected_steps=float(getattr(solver, "projected_steps", math.nan)) if safety_layer else math.nan,
-            lams=lam if isinstance(lam, tuple) else (), eval_violations=ev.violations,
-            eval_discounted_violations=ev.discounted_violations,
+            eval_violations=ev.violations, eval_discounted_violations=ev.discounted_violations,
             train_violations=tuple(getattr(solver, "train_violations", ())) if ev.violations else (),
+            diagnostics={**own, **getattr(solver, "diagnostics", dict)()},
         )
-        ctx.progress({"k": k, "lam": lam, "rho": rho, "eval_return": ev.ret, "eval_violation": ev.violation,
-                      "env_steps": solver.env_steps})
+        ctx.progress({"k": k, "env_steps": solver.env_steps, "eval_return": ev.ret, "eval_violation": ev.violation,
+                      **record.diagnostics})
         m = m.updated(ev)
         yield record
         _checkpoint(ctx.checkpoint_dir, solver, {"k": k, "wall_s": wall, "multipliers": m.state()})

@@ -142,6 +142,11 @@ class SB3Solver:
         """The training violation of each constraint (empty for one constraint)."""
         return () if self.acc.violations is None else tuple(map(float, self.acc.violations))
 
+    def diagnostics(self) -> dict[str, float]:
+        """`projected_steps`, the training steps so far whose action the safety layer changed (its effect, not its
+        presence), where a layer is attached; nothing otherwise."""
+        return {"projected_steps": float(self.projected_steps)} if self.proj is not None else {}
+
     @property
     def projected_steps(self) -> int:
         """Training steps whose action the safety layer changed (0 without one)."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -73,6 +73,9 @@ class InnerSolver(Protocol):
     def load(self, path: Path) -> None:
         """Restore what `save` wrote."""
 
+    # Optional: `diagnostics() -> dict[str, float]`, the solver's own numbers for the record of the iteration just
+    # trained (a safety layer's `projected_steps`), kept beside the rule's in `IterationRecord.diagnostics`.
+
 
 SolverFactory = Callable[[RunContext, gym.Env, bool], InnerSolver]
 
@@ -105,6 +108,28 @@ def prefixed_learners() -> list[str]:
 def own_learners() -> list[str]:
     """The learners the suite solves itself (exact policy iteration), not through stable-baselines3."""
     return list(_SOLVERS)
+
+
+_RETURNS = {"policy-iteration": "discounted value E[Σ_t γ^t r_t] of the final policy from the start distribution p0 "
+                                 "(exact, no sampling)"}
+"""What a solver's evaluation return is, where it is not the sampled episode return (`return_definition`)."""
+
+
+def return_definition(learner: str) -> str | None:
+    """What `learner`'s "final return" is where it is not the undiscounted return of sampled evaluation episodes."""
+    return _RETURNS.get(learner)
+
+
+def preload_modules(learners: Iterable[str]) -> list[str]:
+    """The modules a worker process of runs with `learners` imports once ahead: each one's solver and its library
+    (torch for SB3's, sbx for `sbx:` names; JAX, flax and rejax come with the JAX solver, ~5 s a run otherwise)."""
+    modules: list[str] = []
+    for learner in learners:
+        solver = _solver_target(learner).split(":")[0]
+        library = ["torch"] if solver == _SB3_FALLBACK.split(":")[0] else []
+        library += ["sbx"] if learner.lower().startswith("sbx:") else []
+        modules += [m for m in (*library, solver) if m not in modules]
+    return modules
 
 
 def writes_learner_logs(learner: str) -> bool:

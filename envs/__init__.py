@@ -10,7 +10,7 @@ from gymnasium.envs.registration import register, registry
 
 from icrl_bench.envs.targets import Target, target_of
 
-__all__ = ["Target", "target_of", "ICRL_IDS"]
+__all__ = ["Target", "target_of", "ICRL_IDS", "default_learner"]
 
 _ENVS = {
     "icrl/Grid-v0": dict(entry_point="icrl_bench.envs.grid:GridEnv", max_episode_steps=100),
@@ -37,3 +37,11 @@ for _id, _kwargs in {**_ENVS, **_SUPERSEDED}.items():
         register(id=_id, **_kwargs)
 
 ICRL_IDS = tuple(_ENVS)
+
+_DEFAULT_LEARNERS = {"icrl/Grid-v0": "policy-iteration", "icrl/GridTwoConstraints-v0": "policy-iteration"}
+"""The learner an experiment on these envs runs where it names none: the exact solver their known model allows."""
+
+
+def default_learner(env_id: str) -> str | None:
+    """The learner `env_id` declares for experiments that name none (None: an experiment must name one)."""
+    return _DEFAULT_LEARNERS.get(env_id)

@@ -62,7 +62,7 @@ METHOD = [
                         "env step taken. Mean over seeds and its bootstrap interval."),
     ("final return / violation", "the last iterate's return and accumulated violation Σ_t Relu(g) on the unshaped "
                                  "env, mean ± std (ddof 0) over seeds. The return is not one quantity for every learner: "
-                                 "the exact tabular solver (policy-iteration) reports the discounted value E[Σ_t γ^t r] "
+                                 "an exact solver reports the discounted value E[Σ_t γ^t r] "
                                  "from the start distribution, the SB3 learners the undiscounted episode return averaged "
                                  "over the evaluation episodes; each env section says which its rows hold."),
     ("meets constraint", "the final violation is within the tolerance persisted with each run (its env's declared "

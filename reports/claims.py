@@ -34,7 +34,7 @@ import numpy as np
 import pandas as pd
 
 from icrl_bench.reports.stats import POI_REPS, REPS, SEED, probability_of_improvement
-from icrl_bench.suite.hypotheses import METRICS, Family, Hypothesis, Side, evaluate, expression_names, format_value
+from icrl_bench.suite.hypotheses import METRICS, Family, Hypothesis, Side, evaluate, format_value
 from icrl_bench.suite.spec import json_key
 
 SUPPORTED, CONTRADICTED, NOT_APPLICABLE = "supported", "contradicted", "not applicable"
@@ -283,20 +283,9 @@ def _has(params: Mapping, wanted: Mapping) -> bool:
     return all(k in params and _same({k: params[k]}, {k: v}) for k, v in wanted.items())
 
 
-def _read(h: Hypothesis, algo: str) -> set[str]:
-    """The parameters `h` reads from a configuration of `algo`: the varied one of its family's algorithm, those of side
-    a's that b's match rule reads."""
-    read = {h.family.vary} if h.family is not None and algo == h.family.algo else set()
-    if h.a is not None and h.b is not None and algo == h.a.algo:
-        read |= {name for text in h.b.match.values() for name in expression_names(text)}
-    return read
-
-
 def _params(row: pd.Series, h: Hypothesis) -> dict:
-    """A configuration's parameters as `h` reads them: its declared defaults under the spec's, and a parameter that `h`
-    reads and the spec lacks taken from the runs-frame column of that name (rho0: the ρ its first record ran with)."""
-    params = {**h.defaults, **dict(row.params)}
-    return params | {k: float(row[k]) for k in _read(h, row.algo) if k not in params and k in row.index and pd.notna(row[k])}
+    """A configuration's parameters as `h` reads them: its declared defaults under the spec's."""
+    return {**h.defaults, **dict(row.params)}
 
 
 def _configs(ctx: pd.DataFrame, h: Hypothesis) -> list[Config]:

@@ -25,6 +25,8 @@ from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
+from icrl_bench.suite.tables import diagnostic_columns
+
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure as MplFigure
@@ -243,39 +245,47 @@ def iteration_figures(iterations: pd.DataFrame, out: Path, prefix: str, order: l
                "Violation vs outer iteration" + (" (paper Fig 3b)" if exact else ""),
                f"{measured} of each iterate π_k; mean ± 1 std over seeds." + _second_panel(keep)),
     ]
-    if "dual_gap" in iterations and "lambda" in iterations:
-        moving = iterations.groupby("run_id")["lambda"].transform(lambda lam: lam.nunique() > 1).astype(bool)
+    if "dual" in iterations and "dual_gap" in iterations:
+        moving = iterations.groupby("run_id")["dual"].transform(lambda d: d.nunique() > 1).astype(bool)
         gap = iterations[moving & iterations.dual_gap.notna()]
         if len(gap):
             figs.append(Figure(
                 _lineplot(gap, "k", "dual_gap", "outer iteration k", "d(λ_k) − p*", "duality gap",
                           out / f"{prefix}_duality_gap.png", order),
                 "Duality gap vs outer iteration" + (" (paper Fig 2b)" if exact else ""),
-                "d(λ_k) − p* of every configuration whose multiplier λ_k moves, with d(λ) = max_π R(π, λ, 0) and p* the "
+                "d(λ_k) − p* of every configuration whose dual d(λ_k) moves, with d(λ) = max_π R(π, λ, 0) and p* the "
                 "LP optimum; mean ± 1 std over seeds (the paper's Fig 2b draws the Lagrangian's)."))
-    return figs + constraint_figures(iterations, out, prefix, order, keep)
+    return figs + constraint_figures(iterations, out, prefix, order, keep) + diagnostic_figures(iterations, out, prefix, order)
 
 
 def constraint_figures(iterations: pd.DataFrame, out: Path, prefix: str, order: list[str] | None = None,
                        keep: Focus | None = None) -> list[Figure]:
-    """Where the env has several constraints: each constraint's violation vs outer iteration, and its multiplier
-    λ_i vs outer iteration (one figure per λ_i, a line per configuration); nothing for one constraint."""
+    """Where the env has several constraints: each constraint's violation vs outer iteration; nothing for one."""
     names = sorted((c[len("eval_violation_"):] for c in iterations.columns if re.fullmatch(r"eval_violation_g\d+", c)),
                    key=lambda g: int(g[1:]))
+    return [Figure(
+        _lineplot(iterations, "k", f"eval_violation_{g}", "outer iteration k", f"violation of {g}",
+                  f"violation of {g} vs iteration", out / f"{prefix}_violation_{g}.png", order, keep=keep),
+        f"Violation of constraint {g} vs outer iteration",
+        f"Σ_t Relu({g}) of each iterate π_k on the unshaped env, this constraint alone; mean ± 1 std over seeds."
+        + _second_panel(keep)) for g in names]
+
+
+def diagnostic_figures(iterations: pd.DataFrame, out: Path, prefix: str,
+                       order: list[str] | None = None) -> list[Figure]:
+    """One figure per diagnostic that some algorithm recorded and that moves within some run (a multiplier, a
+    barrier's t, a layer's projected steps), a line per configuration that recorded it; the core knows no name."""
     figs = []
-    for g in names:
+    for name in diagnostic_columns(iterations):
+        rows = iterations[iterations[name].notna()]
+        if rows.empty or not rows.groupby("run_id")[name].nunique().gt(1).any():
+            continue
         figs.append(Figure(
-            _lineplot(iterations, "k", f"eval_violation_{g}", "outer iteration k", f"violation of {g}",
-                      f"violation of {g} vs iteration", out / f"{prefix}_violation_{g}.png", order, keep=keep),
-            f"Violation of constraint {g} vs outer iteration",
-            f"Σ_t Relu({g}) of each iterate π_k on the unshaped env, this constraint alone; mean ± 1 std over seeds."
-            + _second_panel(keep)))
-        figs.append(Figure(
-            _lineplot(iterations, "k", f"lambda_{g}", "outer iteration k", f"λ of {g}", f"multiplier of {g}",
-                      out / f"{prefix}_lambda_{g}.png", order),
-            f"Multiplier of constraint {g} vs outer iteration",
-            f"λ_{g[1:]} that π_k was trained with (its own dual step on {g}'s violation; reward shaping's is fixed at "
-            f"−c); mean ± 1 std over seeds."))
+            _lineplot(rows, "k", name, "outer iteration k", name, f"{name} vs iteration",
+                      out / f"{prefix}_diagnostic_{name}.png", order),
+            f"Diagnostic `{name}` vs outer iteration",
+            f"`{name}` as the algorithms that keep it recorded it at each outer iteration k (for a multiplier rule: "
+            f"the value π_k was trained with); mean ± 1 std over seeds, a line per configuration that has it."))
     return figs
 
 

@@ -7,10 +7,8 @@ import math
 
 import pandas as pd
 
-RETURN_DEFINITIONS = {
-    "policy-iteration": "discounted value E[Σ_t γ^t r_t] of the final policy from the start distribution p0 (exact, "
-                        "no sampling)",
-}
+from icrl_bench.baselines.solver import return_definition
+
 SAMPLED_RETURN = "undiscounted episode return Σ_t r_t, mean over {episodes} evaluation episodes (deterministic policy)"
 NO_TARGET = "no target declared: convergence is undefined (n/a) and \"meets constraint\" means zero final violation"
 _ERROR_CHARS = 200
@@ -40,7 +38,7 @@ def return_line(runs: pd.DataFrame) -> str:
     learners = sorted(runs.learner.unique()) if "learner" in runs else []
     counts = sorted(runs.budget_eval_episodes.unique()) if "budget_eval_episodes" in runs else []
     sampled = SAMPLED_RETURN.format(episodes="/".join(map(str, counts)) or "the")
-    texts = {name: RETURN_DEFINITIONS.get(name, sampled) for name in learners}
+    texts = {name: return_definition(name) or sampled for name in learners}
     by_text: dict[str, list[str]] = {}
     for name, text in texts.items():
         by_text.setdefault(text, []).append(name)
@@ -49,27 +47,13 @@ def return_line(runs: pd.DataFrame) -> str:
 
 def env_notes(runs: pd.DataFrame) -> list[tuple[str, str]]:
     """The (label, text) lines shown above an env's leaderboard."""
-    return [("target", target_line(runs)), ("final return", return_line(runs)), *projection_lines(runs),
-            *diagnostic_lines(runs)]
-
-
-def projection_lines(runs: pd.DataFrame) -> list[tuple[str, str]]:
-    """Per safety-layer configuration, how many training steps its layer changed: a layer that never acts is no layer."""
-    done = runs[runs.status == "done"]
-    if "projected_train_steps" not in done:
-        return []
-    lines = []
-    for config, g in done[done.projected_train_steps.notna()].groupby("config", sort=True):
-        steps, total = g.projected_train_steps, g.total_env_steps if "total_env_steps" in g else None
-        share = f" of {total.mean():,.0f}" if total is not None else ""
-        idle = int((steps == 0).sum())
-        lines.append(("safety layer", f"{config}: it changed {steps.mean():,.0f}{share} training steps' actions (mean "
-                      f"over {len(g)} seeds){f'; none at all in {idle} seeds' if idle else ''}"))
-    return lines
+    return [("target", target_line(runs)), ("final return", return_line(runs)), *diagnostic_lines(runs)]
 
 
 def diagnostic_lines(runs: pd.DataFrame) -> list[tuple[str, str]]:
-    """Per configuration, the numbers its algorithm kept about its runs (`diagnostics.json`), mean over seeds."""
+    """Per configuration, the numbers its algorithm kept about its runs (its records' last diagnostics and its
+    `diagnostics.json`), mean over seeds, with the seeds where one is 0 (a safety layer that changed no action is no
+    layer) where that is some of them but not all."""
     done, lines = runs[runs.status == "done"], []
     columns = [c for c in done.columns if c.startswith("diagnostic: ")]
     if not columns:
@@ -77,9 +61,15 @@ def diagnostic_lines(runs: pd.DataFrame) -> list[tuple[str, str]]:
     for config, g in done.groupby("config", sort=True):
         kept = [(c.removeprefix("diagnostic: "), g[c].dropna()) for c in columns if g[c].notna().any()]
         if kept:
-            text = "; ".join(f"{name} {values.mean():.3g}" for name, values in kept)
+            text = "; ".join(f"{name} {values.mean():.3g}{_zeros(values)}" for name, values in kept)
             lines.append(("diagnostics", f"{config}: {text} (mean over {max(len(v) for _, v in kept)} seeds)"))
     return lines
+
+
+def _zeros(values: pd.Series) -> str:
+    """" (0 in n seeds)" where some but not all of the values are 0, else nothing."""
+    n = int((values == 0).sum())
+    return f" (0 in {n} seeds)" if 0 < n < len(values) else ""
 
 
 def failed_lines(runs: pd.DataFrame) -> list[tuple[str, str]]:

@@ -124,15 +124,10 @@ def worker_cores(workers: int) -> deque[int]:
 
 def forkserver_preload(specs: Sequence[RunSpec]) -> list[str]:
     """The modules the forkserver imports once for every worker: the suite, the runs' algorithms and learners."""
+    from icrl_bench.baselines.solver import preload_modules
+
     preload = PRELOAD + [m for m in worker_modules(specs) if m not in PRELOAD]
-    learners = {s.learner.lower() for s in specs} - {"policy-iteration"}
-    if learners:
-        preload += ["torch", "icrl_bench.baselines.sb3_solver"]
-    if any(name.startswith("sbx:") for name in learners):
-        preload.append("sbx")
-    if any(name.startswith("rejax:") for name in learners):  # JAX, flax and rejax: ~5 s a run otherwise
-        preload.append("icrl_bench.baselines.jax_solver")
-    return preload
+    return preload + [m for m in preload_modules(sorted({s.learner for s in specs})) if m not in preload]
 
 
 def worker_environment(specs: Sequence[RunSpec]) -> dict[str, str]:

@@ -64,7 +64,7 @@ def run_metrics(iterations: pd.DataFrame) -> dict[str, Any]:
                 "convergence_steps": math.nan, "violation_until_convergence": math.nan,
                 "cumulative_train_violation": math.nan, "train_violation_steps": math.nan, "final_return": math.nan,
                 "final_violation": math.nan, "convergence_wall_s": math.nan, "target_return": math.nan,
-                "target_tolerance": math.nan, "meets_constraint": False, "projected_train_steps": math.nan}
+                "target_tolerance": math.nan, "meets_constraint": False}
     it = iterations.sort_values("k").reset_index(drop=True)
     target_return, target_tolerance = _target(it)
     has_target = math.isfinite(target_return)
@@ -96,7 +96,6 @@ def run_metrics(iterations: pd.DataFrame) -> dict[str, Any]:
         "target_return": target_return,
         "target_tolerance": target_tolerance,
         "meets_constraint": all(v <= tolerance for v in finals),
-        "projected_train_steps": float(last["projected_steps"]) if "projected_steps" in it else math.nan,
         **per_constraint,
     }
 

@@ -100,8 +100,8 @@ class Display:
             return
         if "k" in info:
             bar.n = int(info["k"]) + 1
-        names = {"env_steps": "steps", "lam": "λ", "rho": "ρ", "eval_return": "ret", "eval_violation": "viol"}
-        bar.set_postfix_str(" ".join(f"{short}={_fmt(info[key])}" for key, short in names.items() if key in info),
+        short = {"env_steps": "steps", "eval_return": "ret", "eval_violation": "viol"}  # the rest by their own names
+        bar.set_postfix_str(" ".join(f"{short.get(key, key)}={_fmt(value)}" for key, value in info.items() if key != "k"),
                             refresh=False)
         bar.refresh()
 

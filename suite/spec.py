@@ -68,7 +68,8 @@ class RunSpec:
     seed: int
     budget: Budget
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)
-    learner: str = "policy-iteration"
+    learner: str = field(kw_only=True)
+    """The inner solver by name (`icrl-bench list`): an experiment names it, or its env declares one."""
     learner_kwargs: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -151,7 +152,7 @@ class Preset:
         with lam0 = -1 is the second's; the first's has its default)."""
         best, named = None, (False, -1)
         for i, exp in enumerate(self.experiments):
-            same = exp["env"] == spec.env_id and exp.get("learner", "policy-iteration") == spec.learner \
+            same = exp["env"] == spec.env_id and _learner(exp) == spec.learner \
                 and dict(exp.get("env_kwargs", {})) == dict(spec.env_kwargs) \
                 and Budget(**exp.get("budget", {})) == spec.budget
             for j, algo in enumerate(exp.get("algo", [])):
@@ -221,7 +222,7 @@ class Preset:
                     for seed in chosen_seeds:
                         specs.append((RunSpec(
                             benchmark=self.name, algo=name, params=resolved, env_id=env_id, seed=seed, budget=budget,
-                            env_kwargs=exp.get("env_kwargs", {}), learner=exp.get("learner", "policy-iteration"),
+                            env_kwargs=exp.get("env_kwargs", {}), learner=_learner(exp),
                             learner_kwargs={**exp.get("learner_kwargs", {}), **algo.get("learner_kwargs", {})},
                         ), i, j))
         if problems:
@@ -373,6 +374,21 @@ def _algo_mistakes(algo: object, where: str) -> list[str]:
     return mistakes
 
 
+def _learner(exp: Mapping[str, Any]) -> str | None:
+    """The experiment's learner: its own, else the one its env declares (the grid's exact solver), else None."""
+    if "learner" in exp:
+        return exp["learner"]
+    from icrl_bench.envs import default_learner  # the envs (and Gymnasium) only when an experiment names none
+
+    return default_learner(exp["env"])
+
+
+def _registered(env_id: str) -> bool:
+    from gymnasium.envs.registration import registry
+
+    return env_id in registry
+
+
 def _experiment_mistakes(exp: object, where: str) -> list[str]:
     """Every mistake of one `[[experiment]]` (its keys, env id, budget, learner options and algorithm entries)."""
     mistakes = _table_mistakes(exp, _EXPERIMENT, ["env", "algo"], where)
@@ -381,6 +397,9 @@ def _experiment_mistakes(exp: object, where: str) -> list[str]:
     if _typed(exp, "env", _EXPERIMENT):
         where = f"{where} (env {exp['env']})"
         mistakes += _env_id_mistakes(exp["env"], where)
+        if not mistakes and _learner(exp) is None and _registered(exp["env"]):  # an unknown id is said elsewhere
+            mistakes.append(f"{where}: no `learner`, and the env declares no default one: name one, e.g. "
+                            f"learner = \"PPO\" (`icrl-bench list` lists them)")
     if _typed(exp, "budget", _EXPERIMENT) or "budget" not in exp:
         budget = exp.get("budget", {})
         said = _table_mistakes(budget, _BUDGET, ["iterations"], f"{where}, budget")

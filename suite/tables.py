@@ -4,8 +4,9 @@ A *configuration* is everything in a run's spec except its seed: `config_id` has
 with the algorithm and every spec field that varies within its (benchmark, env) (no parameter is shown for its own
 sake, whichever the algorithm), so that nothing that differs is pooled and labels stay unique. Spec fields are
 flattened into columns for a pandas user: `params.<name>` (e.g. `params.c_rho`), `learner_kwargs.<name>`,
-`env_kwargs.<name>` and `budget_<field>`, NaN where a field does not apply. `rho0` is the record field rho of the
-first iteration, the rho that pi_0 was trained with (0 for the Lagrangian and fixed penalties; every rule records one).
+`env_kwargs.<name>` and `budget_<field>`, NaN where a field does not apply. An algorithm's diagnostics (its records'
+`diagnostics`) are columns of their own names in the iterations frame, and `diagnostic: <name>` (the last iteration's
+value) in the runs frame, whatever the algorithm calls them.
 """
 
 from __future__ import annotations
@@ -18,11 +19,11 @@ import pandas as pd
 
 from icrl_bench.suite.metrics import run_metrics
 from icrl_bench.suite.origin import RunOrigin
-from icrl_bench.suite.records import IterationRecord
+from icrl_bench.suite.records import is_record_column
 from icrl_bench.suite.spec import RunSpec, digest, format_param, json_key
 from icrl_bench.suite.store import ResultsStore
 
-SPEC_COLUMNS = ["run_id", "benchmark", "algo", "config_id", "config", "env_id", "seed", "learner", "rho0"]
+SPEC_COLUMNS = ["run_id", "benchmark", "algo", "config_id", "config", "env_id", "seed", "learner"]
 BUDGET_FIELDS = {"iterations": "K", "steps_per_iter": "steps_per_iter", "eval_episodes": "eval_episodes",
                  "eval_every": "eval_every"}
 """Budget field -> its name in a config label (K, as the report writes the number of outer iterations)."""
@@ -87,15 +88,13 @@ def _flat(prefix: str, d: dict[str, Any]) -> dict[str, Any]:
     return {f"{prefix}.{k}": v for k, v in d.items()}
 
 
-def _spec_row(spec: RunSpec, records: list[IterationRecord], labels: dict[str, tuple[str, str]]) -> dict:
-    """The spec's columns: ids, label, flattened params / kwargs / budget, and `rho0` (the first record's rho: the rho
-    pi_0 was trained with)."""
+def _spec_row(spec: RunSpec, labels: dict[str, tuple[str, str]]) -> dict:
+    """The spec's columns: ids, label, flattened params / kwargs / budget."""
     cid, label = labels[spec.run_id]
     return {
         "run_id": spec.run_id, "benchmark": spec.benchmark, "algo": spec.algo, "config_id": cid, "config": label,
         "env_id": spec.env_id, "seed": spec.seed, "learner": spec.learner, "params": dict(spec.params),
         "learner_kwargs": dict(spec.learner_kwargs), "env_kwargs": dict(spec.env_kwargs),
-        "rho0": records[0].rho if records else math.nan,
         **{f"budget_{f}": getattr(spec.budget, f) for f in BUDGET_FIELDS},
         **_flat("params", dict(spec.params)), **_flat("learner_kwargs", dict(spec.learner_kwargs)),
         **_flat("env_kwargs", dict(spec.env_kwargs)),
@@ -125,12 +124,19 @@ def iterations_frame(store: ResultsStore, benchmark: str | None = None,
     for run in runs:
         records = run.records()
         if records:
-            meta = _spec_row(run.spec(), records, labels)
+            meta = _spec_row(run.spec(), labels)
             parts.append(pd.DataFrame([{**meta, **r.flat()} for r in records]))
     if not parts:
         return pd.DataFrame(columns=SPEC_COLUMNS + ["k"])
     frame = pd.concat(parts, ignore_index=True)
-    return _ordered(frame.rename(columns={c: "lambda" + c[3:] for c in frame.columns if c == "lam" or c.startswith("lam_g")}))
+    return _ordered(frame)
+
+
+def diagnostic_columns(iterations: pd.DataFrame) -> list[str]:
+    """The columns of an iterations frame that hold algorithms' diagnostics: neither spec nor record columns."""
+    spec = {*SPEC_COLUMNS, "params", "learner_kwargs", "env_kwargs"}
+    return sorted(c for c in iterations.columns if c not in spec and not is_record_column(c)
+                  and not c.startswith(("budget_", "params.", "learner_kwargs.", "env_kwargs.")))
 
 
 def _origin_columns(origin: RunOrigin | None) -> dict[str, Any]:
@@ -150,9 +156,10 @@ def runs_frame(store: ResultsStore, benchmark: str | None = None, run_ids: Colle
     rows = []
     for run in runs:
         spec, status, records, origin = run.spec(), run.status(), run.records(), run.origin()
-        rows.append({**_spec_row(spec, records, labels), "status": run.state(), "error": status.get("error", ""),
+        rows.append({**_spec_row(spec, labels), "status": run.state(), "error": status.get("error", ""),
                      "wall_s": status.get("wall_s", math.nan), **_origin_columns(origin),
-                     **run_metrics(pd.DataFrame([r.flat() for r in records]))})
+                     **run_metrics(pd.DataFrame([r.flat() for r in records])),
+                     **{f"diagnostic: {name}": value for name, value in (records[-1].diagnostics if records else {}).items()}})
     if not rows:
         return pd.DataFrame(columns=SPEC_COLUMNS + ["status"])
     return _ordered(pd.DataFrame(rows))

@@ -66,16 +66,6 @@ def _feasibility_grid() -> list[dict]:
     return grid(lambda r, s: 3.0, return_of=lambda r, s: {0.5: 200.0, 1.0: 95.0, 2.0: 100.0}.get(r, 90.0) + s)
 
 
-def _without_rho0() -> list[dict]:
-    rows = grid(lambda r, s: 10 - 4 * r + 0.1 * s)
-    for row in rows:
-        row["rho0"] = float(row["params"].get("rho0", 0.0))
-        if row["algo"] == "al-rl":
-            row["params"] = {k: v for k, v in row["params"].items() if k != "rho0"}
-            row["config"] += f" rho0={row['rho0']:g}"
-    return rows
-
-
 def _everything() -> list[dict]:
     """Every family at once on two envs and two learners (contexts that must not be pooled), the controls included."""
     noise = np.random.default_rng(5).normal(0, 1.0, size=(4, SEEDS))
@@ -119,7 +109,6 @@ def _cases() -> dict[str, Callable[[], list[dict]]]:
         "smoke": lambda: grid(lambda r, s: 12 - 3 * LEVEL[r] + 0.1 * s, smoke=True),
         "one seed": lambda: grid(lambda r, s: 12 - 3 * LEVEL[r], seeds=1),
         "undefined convergence": lambda: grid(lambda r, s: 12 - 3 * LEVEL[r] + 0.1 * s, convergence="undefined"),
-        "without rho0": _without_rho0,
         "everything": _everything,
     }
 

@@ -11,6 +11,7 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 TINY_PRESET = """seeds = 1
 [[experiment]]
 env = "icrl/Grid-v0"
+learner = "policy-iteration"
 budget = { iterations = 3 }
   [[experiment.algo]]
   name = "lagrangian"

@@ -182,11 +182,11 @@ def _write_runs(store, specs, conv_of) -> None:
         run.write_spec(spec)
         steps = spec.budget.steps_per_iter
         run.write_records([IterationRecord(
-            k=k, env_steps=steps * (k + 1), wall_s=0.1 * (k + 1), lam=-0.1 * k, rho=float(spec.params.get("rho0", 0.0)),
-            eval_return=1.0, eval_violation=0.0 if first is not None and k >= first else 1.0,
+            k=k, env_steps=steps * (k + 1), wall_s=0.1 * (k + 1), eval_return=1.0,
+            eval_violation=0.0 if first is not None and k >= first else 1.0,
             eval_discounted_violation=0.0, train_violation=float(k if first is None else min(k, first)) + spec.seed,
-            train_violation_steps=k, solved=first is not None and k >= first, target_return=0.0, target_tolerance=0.0)
-            for k in range(spec.budget.iterations)])
+            train_violation_steps=k, solved=first is not None and k >= first, target_return=0.0, target_tolerance=0.0,
+            diagnostics={"lam": -0.1 * k, "rho": float(spec.params.get("rho0", 0.0))}) for k in range(spec.budget.iterations)])
         run.write_status({"status": "done", "wall_s": 0.5, "started": "2026-01-01T00:00:00+00:00",
                           "finished": "2026-01-01T00:00:01+00:00"})
 
@@ -261,14 +261,3 @@ def test_the_improvement_table_and_its_normalisation_stay_within_an_env_variant(
     assert got.p_violation.tolist() == [0.0]  # worse than the depth reference (pooled, it would read 0.5)
     norm = normalised(frame)
     assert norm[norm.env_kwargs.map(lambda k: k["cost"] == "depth")].norm_violation.max() == 1.0  # its own peak
-
-
-def test_an_al_rl_spec_without_rho0_takes_the_rho_its_first_record_ran_with():
-    rows = _grid(lambda r, s: 10 - 4 * r + 0.1 * s)
-    for row in rows:
-        row["rho0"] = float(row["params"].get("rho0", 0.0))
-        if row["algo"] == "al-rl":
-            row["params"] = {k: v for k, v in row["params"].items() if k != "rho0"}
-            row["config"] += f" rho0={row['rho0']:g}"  # the runs frame labels rho0 from the first record
-    c1 = _verdicts(rows)["C1"]
-    assert c1 == ["supported"]

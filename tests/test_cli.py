@@ -11,11 +11,12 @@ from icrl_bench.suite.cli import main
 CLI = [sys.executable, "-c", "import sys; from icrl_bench.suite.cli import main; sys.exit(main())"]
 ROOT = Path(__file__).resolve().parents[1]
 
-ITER_COLUMNS = {"run_id", "benchmark", "algo", "env_id", "seed", "rho0", "params.c_rho", "k", "env_steps", "lambda", "rho",
+ITER_COLUMNS = {"run_id", "benchmark", "algo", "env_id", "seed", "params.rho0", "params.c_rho", "k", "env_steps", "lam", "rho",
                 "eval_return", "eval_violation", "eval_discounted_violation", "train_violation", "solved", "optimum",
                 "dual", "dual_gap"}
-RUN_COLUMNS = {"run_id", "benchmark", "algo", "env_id", "seed", "rho0", "params.c_rho", "status", "convergence_iteration",
-               "convergence_steps", "cumulative_train_violation", "final_return", "final_violation", "wall_s"}
+RUN_COLUMNS = {"run_id", "benchmark", "algo", "env_id", "seed", "params.rho0", "params.c_rho", "status",
+               "convergence_iteration", "convergence_steps", "cumulative_train_violation", "final_return", "final_violation",
+               "wall_s"}
 
 
 def test_list_shows_algorithms_envs_and_presets(capsys):

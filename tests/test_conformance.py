@@ -17,13 +17,14 @@ def _conforming() -> list[str]:
 
 @pytest.mark.parametrize("name", _conforming())
 def test_algorithm_on_the_grid(name, tmp_path):
-    spec = RunSpec("conformance", name, ALGORITHMS.resolve(name, {}), "icrl/Grid-v0", 0, Budget(iterations=3))
+    spec = RunSpec("conformance", name, ALGORITHMS.resolve(name, {}), "icrl/Grid-v0", 0, Budget(iterations=3),
+                   learner="policy-iteration")
     store = ResultsStore(tmp_path)
     assert execute(spec, store) == "done", store.run(spec).status().get("traceback")
     records = store.run(spec).records()
     assert [r.k for r in records] == [0, 1, 2]
     for r in records:
-        assert r.lam <= 0 and r.rho >= 0 and r.eval_violation >= 0 and r.train_violation >= 0
+        assert r.diagnostics["lam"] <= 0 and r.diagnostics["rho"] >= 0 and r.eval_violation >= 0 and r.train_violation >= 0
         assert not r.non_finite() and math.isfinite(r.optimum) and r.dual >= r.optimum - 1e-9  # weak duality
         assert r.eval_return <= r.optimum + 1e-9 or r.eval_violation > 0  # nothing feasible beats p*
     assert [r.train_violation for r in records] == sorted(r.train_violation for r in records)

@@ -30,12 +30,12 @@ def _twice(tmp_path: Path, spec: RunSpec) -> tuple[Any, Any]:
 
 
 def _records(run: Any) -> list[dict[str, Any]]:
-    return [{k: v for k, v in r.to_dict().items() if k != "wall_s"} for r in run.records()]
+    return [{k: v for k, v in r.flat().items() if k != "wall_s"} for r in run.records()]
 
 
 def test_tabular_runs_repeat_exactly(tmp_path):
     spec = RunSpec("det", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 0.2, "c_rho": 1.1}), "icrl/Grid-v0", 3,
-                   Budget(iterations=12), env_kwargs={"slip": 0.1})
+                   Budget(iterations=12), env_kwargs={"slip": 0.1}, learner="policy-iteration")
     a, b = _twice(tmp_path, spec)
     assert len(_records(a)) == 12 and _records(a) == _records(b)
     assert len({r["lam"] for r in _records(a)}) > 1  # the multiplier moved: the records say something

@@ -47,7 +47,7 @@ class _Faulty:
             if k == self.at and self.fault == "raise":
                 raise ValueError(f"deliberate failure at iteration {k}")
             ret = {"nan": math.nan, "inf": math.inf}.get(self.fault, 1.0) if k == self.at else 1.0
-            yield IterationRecord(k=k, env_steps=k, wall_s=0.0, lam=0.0, rho=0.0, eval_return=ret, eval_violation=0.0,
+            yield IterationRecord(k=k, env_steps=k, wall_s=0.0, eval_return=ret, eval_violation=0.0,
                                   eval_discounted_violation=0.0, train_violation=0.0, train_violation_steps=0, solved=False)
 
 
@@ -60,7 +60,7 @@ def faulty(fault: str = "none", at: int = 1, sleep: float = 0.0) -> _Faulty:
 def _spec(fault: str = "none", seed: int = 0, sleep: float = 0.0, iterations: int = 3) -> RunSpec:
     params = ALGORITHMS.resolve("test-faulty", {"fault": fault, "sleep": sleep})
     return RunSpec(benchmark="faults", algo="test-faulty", params=params, env_id="icrl/Grid-v0", seed=seed,
-                   budget=Budget(iterations=iterations))
+                   budget=Budget(iterations=iterations), learner="policy-iteration")
 
 
 def _preset(tmp_path: Path, rows: int = 3, cols: int = 10, iterations: int = 10, seeds: int = 2, name: str = "small") -> Path:
@@ -68,6 +68,7 @@ def _preset(tmp_path: Path, rows: int = 3, cols: int = 10, iterations: int = 10,
     path.write_text(f"""seeds = {seeds}
 [[experiment]]
 env = "icrl/Grid-v0"
+learner = "policy-iteration"
 env_kwargs = {{ rows = {rows}, cols = {cols} }}
 budget = {{ iterations = {iterations} }}
   [[experiment.algo]]
@@ -380,7 +381,7 @@ class _Affinity:
 
     def run(self, ctx: RunContext) -> Iterator[IterationRecord]:
         cores = os.sched_getaffinity(0)
-        yield IterationRecord(k=0, env_steps=0, wall_s=0.0, lam=0.0, rho=0.0, eval_return=float(len(cores)),
+        yield IterationRecord(k=0, env_steps=0, wall_s=0.0, eval_return=float(len(cores)),
                               eval_violation=float(min(cores)), eval_discounted_violation=0.0, train_violation=0.0,
                               train_violation_steps=0, solved=False)
 
@@ -398,7 +399,7 @@ def test_each_process_worker_gets_a_core_of_its_own(tmp_path: Path) -> None:
     cores = sorted(os.sched_getaffinity(0))
     assert list(worker_cores(2)) == cores[:2] and not worker_cores(len(cores) + 1) and not worker_cores(1)
     specs = [RunSpec(benchmark="cores", algo="test-affinity", params={}, env_id="icrl/Grid-v0", seed=seed,
-                     budget=Budget(iterations=1)) for seed in range(4)]
+                     budget=Budget(iterations=1), learner="policy-iteration") for seed in range(4)]
     store = ResultsStore(tmp_path)
     assert run_benchmark(specs, store, quiet=True, executor="process", workers=2).done == 4
     records = [r for run in store.runs("cores") for r in run.records()]
@@ -437,7 +438,7 @@ class Slow:
     def run(self, ctx):
         for k in range(ctx.spec.budget.iterations):
             time.sleep(1.0)
-            yield IterationRecord(k=k, env_steps=k, wall_s=0.0, lam=0.0, rho=0.0, eval_return=1.0, eval_violation=0.0,
+            yield IterationRecord(k=k, env_steps=k, wall_s=0.0, eval_return=1.0, eval_violation=0.0,
                                   eval_discounted_violation=0.0, train_violation=0.0, train_violation_steps=0,
                                   solved=False)
 

@@ -13,8 +13,10 @@ from icrl_bench.suite.store import ResultsStore
 
 def test_export_tells_configurations_apart(tmp_path, capsys):
     store = ResultsStore(tmp_path / "r")
-    specs = [RunSpec("b", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 0.5}), "icrl/Grid-v0", 0, Budget(2)),
-             RunSpec("b", "reward-shaping", ALGORITHMS.resolve("reward-shaping", {"c": 1.0}), "icrl/Grid-v0", 0, Budget(3))]
+    specs = [RunSpec("b", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 0.5}), "icrl/Grid-v0", 0, Budget(2),
+                     learner="policy-iteration"),
+             RunSpec("b", "reward-shaping", ALGORITHMS.resolve("reward-shaping", {"c": 1.0}), "icrl/Grid-v0", 0, Budget(3),
+                     learner="policy-iteration")]
     for spec in specs:
         assert execute(spec, store) == "done"
     for table in ("runs", "iterations"):
@@ -33,7 +35,7 @@ def test_report_of_a_preset_names_its_imports_and_hides_stale_runs_unless_asked(
     results = str(tmp_path / "r")
     assert main(["run", "tabular", "--seeds", "1", "--algo", "reward-shaping", "--results", results, "--quiet"]) == 0
     stale = RunSpec("tabular", "reward-shaping", ALGORITHMS.resolve("reward-shaping", {"c": 77.0}), "icrl/Grid-v0", 0,
-                    Budget(2))
+                    Budget(2), learner="policy-iteration")
     assert execute(stale, ResultsStore(results)) == "done"
     out = tmp_path / "rep"
     assert main(["--import", "json", "report", results, "--benchmark", "tabular", "--out", str(out)]) == 0

@@ -49,8 +49,9 @@ def _iterations(K: int = 3, exact: bool = False) -> pd.DataFrame:
             for k in range(K):
                 rows.append({"run_id": f"{config}{seed}", "config": config, "seed": seed, "k": k,
                              "env_steps": 0 if exact else 1000 * (k + 1), "eval_return": scale * k + seed,
-                             "eval_violation": 1.0 / (k + 1), "lambda": -0.1 * k if config == "x" else 0.0,
+                             "eval_violation": 1.0 / (k + 1), "lam": -0.1 * k if config == "x" else 0.0,
                              "dual_gap": 1.0 / (k + 1) if exact else math.nan,
+                             "dual": (5.0 + (1.0 / (k + 1) if config == "x" else 0.0)) if exact else math.nan,
                              "optimum": 5.0 if exact else math.nan})
     return pd.DataFrame(rows)
 
@@ -67,17 +68,19 @@ def test_a_learner_has_no_paper_label_no_p_star_and_integer_ticks(tmp_path, draw
     for name in ("deep_return.png", "deep_violation.png"):
         ticks = drawn[name].axes[0].get_xticks()
         assert len(ticks) and all(float(t).is_integer() for t in ticks), ticks  # K = 3: no 0.25, 0.5 ... ticks
-    assert [f.title for f in figs] == ["Return vs outer iteration", "Violation vs outer iteration"]  # no gap: no p*
+    assert [f.title for f in figs] == ["Return vs outer iteration", "Violation vs outer iteration",  # no gap: no p*
+                                       "Diagnostic `lam` vs outer iteration"]  # x's lam moves, a column the core never named
+    assert [t.get_text() for t in drawn["deep_diagnostic_lam.png"].axes[0].get_legend().get_texts()] == ["x", "y"]
 
 
 def test_exact_runs_are_the_paper_figures_with_p_star_drawn(tmp_path, drawn):
     figs = iteration_figures(_iterations(K=4, exact=True), tmp_path, "grid")
     titles = [f.title for f in figs]
     assert titles == ["Return vs outer iteration (paper Fig 3a)", "Violation vs outer iteration (paper Fig 3b)",
-                      "Duality gap vs outer iteration (paper Fig 2b)"]
+                      "Duality gap vs outer iteration (paper Fig 2b)", "Diagnostic `lam` vs outer iteration"]
     assert "dashed: the optimum p*" in figs[0].caption and all(_p_star_drawn(drawn["grid_return.png"]))
     gap = drawn["grid_duality_gap.png"].axes[0]
-    assert gap.get_legend() and [t.get_text() for t in gap.get_legend().get_texts()] == ["x"]  # only λ that moves
+    assert gap.get_legend() and [t.get_text() for t in gap.get_legend().get_texts()] == ["x"]  # only d(λ) that moves
 
 
 def _board(feasible: list[bool], violation: list[float]) -> pd.DataFrame:
@@ -140,7 +143,7 @@ def test_a_figure_is_drawn_again_only_when_what_it_is_drawn_from_changed(tmp_pat
 
 def test_a_png_replaced_or_a_sidecar_cut_short_is_drawn_again(tmp_path):
     frame = _iterations()
-    ret, vio = (f.path for f in iteration_figures(frame, tmp_path, "r"))
+    ret, vio, *_ = (f.path for f in iteration_figures(frame, tmp_path, "r"))
     drawn_bytes = ret.read_bytes()
     ret.write_bytes(b"not the figure")
     figures._sidecar(vio).write_text('{"input": ')

@@ -86,7 +86,8 @@ def disk(monkeypatch) -> _FullDisk:
 
 
 def _grow_spec(benchmark: str = "grow") -> RunSpec:
-    return RunSpec(benchmark, "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 0.5}), "icrl/Grid-v0", 0, Budget(4))
+    return RunSpec(benchmark, "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 0.5}), "icrl/Grid-v0", 0, Budget(4),
+                   learner="policy-iteration")
 
 
 def test_a_disk_that_fills_mid_run_keeps_every_record_and_the_run_resumes(tmp_path, finished, disk):

@@ -86,6 +86,7 @@ def _preset(tmp_path: Path, body: str, name: str = "mine") -> Path:
 GRID = """seeds = 3
 [[experiment]]
 env = "icrl/Grid-v0"
+learner = "policy-iteration"
 budget = { iterations = 6 }
   [[experiment.algo]]
   name = "reward-shaping"

@@ -109,13 +109,13 @@ def test_the_records_start_each_iteration_where_the_learner_left_lam(tmp_path):
                    budget=Budget(iterations=3, steps_per_iter=200, eval_episodes=2, eval_every=100))
     store = ResultsStore(tmp_path)
     assert execute(spec, store) == "done", store.run(spec).status().get("traceback")
-    records, curve = list(store.run(spec).records()), store.run(spec).curve()
-    assert records[0].lam == 0.0
+    records, curve = [r.flat() for r in store.run(spec).records()], store.run(spec).curve()
+    assert records[0]["lam"] == 0.0
     ends = {row["env_steps"]: row["lam"] for row in curve}  # curve rows log lam after the window's update
     for k in (1, 2):
-        assert records[k].lam == pytest.approx(ends[200 * k])  # not the evaluation-based step of Algorithm 1
+        assert records[k]["lam"] == pytest.approx(ends[200 * k])  # not the evaluation-based step of Algorithm 1
         assert ends[200 * k - 100] != ends[200 * k]  # lam moved twice in each iteration, not once
-    assert records[2].lam < records[1].lam < 0
+    assert records[2]["lam"] < records[1]["lam"] < 0
 
 
 def _preset(**algo: object) -> Preset:

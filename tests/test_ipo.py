@@ -89,12 +89,12 @@ def test_t_grows_over_outer_iterations_and_a_small_t_is_a_weak_linear_penalty():
 
 def _records(store: ResultsStore, spec: RunSpec, **kwargs: object) -> list[dict]:
     assert execute(spec, store, **kwargs) in ("done", "interrupted")
-    return [{**r.to_dict(), "wall_s": 0} for r in store.run(spec).records()]
+    return [{**r.flat(), "wall_s": 0} for r in store.run(spec).records()]
 
 
 def _spec(benchmark: str, iterations: int = 12) -> RunSpec:
     params = ALGORITHMS.resolve("ipo", {"t0": 0.01, "c_t": 2.0, "eps": EPS})
-    return RunSpec(benchmark, "ipo", params, "icrl/Grid-v0", 0, Budget(iterations=iterations))
+    return RunSpec(benchmark, "ipo", params, "icrl/Grid-v0", 0, Budget(iterations=iterations), learner="policy-iteration")
 
 
 def test_ipo_reaches_the_grid_optimum_as_t_grows_and_stays_feasible(tmp_path):
@@ -103,7 +103,8 @@ def test_ipo_reaches_the_grid_optimum_as_t_grows_and_stays_feasible(tmp_path):
     first = violating.index(False)
     assert first > 0 and not any(violating[first:])  # violates while t is small, then feasible at every larger t
     assert all(r["eval_return"] == pytest.approx(r["optimum"], abs=1e-9) for r in records[first:])  # p*, exactly
-    assert all(r["lam"] == 0.0 and r["rho"] == 0.0 for r in records)  # no multiplier to record
+    assert [r["t"] for r in records] == [0.01 * 2.0**k for k in range(len(records))]  # t, not a multiplier, recorded
+    assert not any("lam" in r or "rho" in r for r in records)
 
 
 def test_a_stopped_ipo_run_resumes_to_the_uninterrupted_records(tmp_path):

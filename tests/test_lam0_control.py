@@ -18,10 +18,11 @@ RHO0 = next(a for a in GRID["algo"] if a["name"] == "al-rl")["grid"]["rho0"]
 
 
 def _records(tmp_path, algo: str, params: dict) -> list[dict]:
-    spec = RunSpec("lam0", algo, ALGORITHMS.resolve(algo, params), GRID["env"], 0, TABULAR.expand()[0].budget)
+    spec = RunSpec("lam0", algo, ALGORITHMS.resolve(algo, params), GRID["env"], 0, TABULAR.expand()[0].budget,
+                   learner="policy-iteration")
     store = ResultsStore(tmp_path / algo)
     assert execute(spec, store) == "done", store.run(spec).status().get("traceback")
-    return [r.to_dict() for r in store.run(spec).records()]
+    return [r.flat() for r in store.run(spec).records()]
 
 
 @pytest.mark.parametrize("rho0", RHO0)

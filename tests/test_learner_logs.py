@@ -43,7 +43,7 @@ def test_each_run_logs_into_its_own_folder_and_nothing_it_computes_changes(tmp_p
         rows = list(csv.DictReader((run.path / "learner-logs" / "attempt-1" / "progress.csv").open()))
         assert len(rows) == 4  # one row per PPO rollout: 2 iterations x 256 / 128 steps
         lams = [float(r["icrl/lambda"]) for r in rows]
-        assert lams[0] == 0.0 and lams[-1] == run.records()[1].lam  # the multiplier pi_1 was trained with
+        assert lams[0] == 0.0 and lams[-1] == run.records()[1].diagnostics["lam"]  # the multiplier pi_1 was trained with
         assert {"train/value_loss", "icrl/rho", "icrl/train_violation", "icrl/surrogate_mean"} <= set(rows[0])
     assert not any((run.path / "learner-logs").exists() for run in ResultsStore(plain).runs())
 

@@ -153,9 +153,9 @@ def test_each_multiplier_follows_its_own_constraint_in_the_records(two_store):
     lag = it[it.algo == "lagrangian"].sort_values(["seed", "k"])
     for _, run in lag.groupby("seed"):
         for g in ("g1", "g2"):
-            lam, dv = run[f"lambda_{g}"].to_numpy(), run[f"eval_discounted_violation_{g}"].to_numpy()
+            lam, dv = run[f"lam_{g}"].to_numpy(), run[f"eval_discounted_violation_{g}"].to_numpy()
             np.testing.assert_allclose(lam[1:], np.minimum(0.0, lam[:-1] - 0.01 * dv[:-1]), atol=1e-12)
-        np.testing.assert_allclose(run.lambda_g1 + run.lambda_g2, run["lambda"], atol=1e-12)
+        np.testing.assert_allclose(run.lam_g1 + run.lam_g2, run["lam"], atol=1e-12)
         np.testing.assert_allclose(run.eval_violation_g1 + run.eval_violation_g2, run.eval_violation, atol=1e-12)
         np.testing.assert_allclose(run.train_violation_g1 + run.train_violation_g2, run.train_violation, atol=1e-9)
         assert run.train_violation_g1.iloc[-1] > 0 and run.train_violation_g2.iloc[-1] > 0  # both bind on the way
@@ -169,7 +169,7 @@ def test_al_rl_is_its_lam0_matched_lagrangian_on_two_zero_one_costs(two_store):
     al, lag = it[it.algo == "al-rl"], it[it.algo == "lagrangian"]
     for column in ("eval_return", "eval_violation_g1", "eval_violation_g2", "train_violation", "solved"):
         assert al[column].tolist() == lag[column].tolist()
-    np.testing.assert_allclose(al.lambda_g1.to_numpy() - 0.5, lag.lambda_g1.to_numpy(), atol=1e-12)
+    np.testing.assert_allclose(al.lam_g1.to_numpy() - 0.5, lag.lam_g1.to_numpy(), atol=1e-12)
 
 
 def test_a_penalty_on_one_constraint_leaves_the_other_violated(two_store):

@@ -96,11 +96,13 @@ def test_two_constraint_runs_record_each_constraint_and_resume_exactly(tmp_path,
     assert execute(spec, whole) == "done"
     records = whole.run(spec).records()
     for r in records:
-        assert len(r.lams) == len(r.eval_violations) == len(r.train_violations) == 2
-        assert sum(r.lams) == pytest.approx(r.lam) and sum(r.eval_violations) == pytest.approx(r.eval_violation)
+        lams = [r.diagnostics["lam_g1"], r.diagnostics["lam_g2"]]
+        assert len(r.eval_violations) == len(r.train_violations) == 2 and "lam_g3" not in r.diagnostics
+        assert sum(lams) == pytest.approx(r.diagnostics["lam"]) and sum(r.eval_violations) == pytest.approx(r.eval_violation)
         assert sum(r.train_violations) == pytest.approx(r.train_violation)
     assert records[-1].train_violations[0] > 0 and records[-1].train_violations[1] > 0
-    assert len(set(records[-1].lams)) == 2  # each multiplier moved on its own constraint's violation
+    last = records[-1].diagnostics
+    assert last["lam_g1"] != last["lam_g2"]  # each multiplier moved on its own constraint's violation
 
     def kill_in_second_iteration(info: dict) -> None:
         if info["k"] == 1:
@@ -117,7 +119,7 @@ def test_the_exact_safety_layer_projects_with_two_constraints(tmp_path):
     store = ResultsStore(tmp_path)
     assert execute(spec, store) == "done"
     records = store.run(spec).records()
-    assert records[-1].projected_steps > 0 and len(records[-1].train_violations) == 2
+    assert records[-1].diagnostics["projected_steps"] > 0 and len(records[-1].train_violations) == 2
 
 
 def _open_loop(constrained: tuple[int, ...]) -> np.ndarray:

@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
 from icrl_bench.baselines.pid_lagrangian import PIDMultipliers
@@ -25,10 +26,11 @@ GRID = TABULAR.experiments[0]
 
 
 def _records(tmp_path: Path, algo: str, params: dict) -> list[dict]:
-    spec = RunSpec("rules", algo, ALGORITHMS.resolve(algo, params), GRID["env"], 0, TABULAR.expand()[0].budget)
+    spec = RunSpec("rules", algo, ALGORITHMS.resolve(algo, params), GRID["env"], 0, TABULAR.expand()[0].budget,
+                   learner="policy-iteration")
     store = ResultsStore(tmp_path / algo)
     assert execute(spec, store) == "done", store.run(spec).status().get("traceback")
-    return [{k: v for k, v in r.to_dict().items() if k != "wall_s"} for r in store.run(spec).records()]
+    return [{k: v for k, v in r.flat().items() if k != "wall_s"} for r in store.run(spec).records()]
 
 
 def test_pid_update_on_a_known_error_sequence():
@@ -81,6 +83,9 @@ class Momentum:
     def state(self):
         return {"lam": self.lam, "velocity": self.velocity}
 
+    def diagnostics(self):
+        return {"lam": self.lam, "velocity": self.velocity}
+
     def with_state(self, state):
         return replace(self, **state)
 
@@ -94,6 +99,7 @@ PRESET = '''seeds = 3
 reference = { name = "lagrangian" }
 [[experiment]]
 env = "icrl/Grid-v0"
+learner = "policy-iteration"
 env_kwargs = { rows = 4, cols = 20 }
 budget = { iterations = 40 }
 [[experiment.algo]]
@@ -145,6 +151,15 @@ def test_a_stateful_out_of_tree_rule_resumes_exactly_after_sigkill_and_is_compar
     assert "each configuration beats the preset's reference, lagrangian (pooled" in text
     table = text.split("beats the preset's reference")[1]
     assert "| test-momentum | 1 | 0.50 | 0.50 |" in table  # its row in the probability-of-improvement table (a tie here)
+    velocity = list((tmp_path / "report" / "figures").glob("*_diagnostic_velocity.png"))  # a name the core never saw:
+    assert len(velocity) == 1 and velocity[0].name in text  # a figure of the report ...
+    export = subprocess.run([*cli, "export", str(results), "--table", "iterations", "--out", str(tmp_path / "it.csv")],
+                            env=env, capture_output=True, text=True, timeout=120)
+    assert export.returncode == 0, export.stderr
+    exported = pd.read_csv(tmp_path / "it.csv")  # ... and a column of the export, set for its algorithm's rows only
+    assert exported.groupby("algo").velocity.apply(lambda v: v.notna().all()).to_dict() == {"lagrangian": False,
+                                                                                           "test-momentum": True}
+    assert exported[exported.algo == "test-momentum"].velocity.nunique() > 2
 
     monkeypatch.syspath_prepend(str(site))
     import momentum_rule  # noqa: F401  (registers test-momentum here, for the uninterrupted reference)
@@ -155,7 +170,7 @@ def test_a_stateful_out_of_tree_rule_resumes_exactly_after_sigkill_and_is_compar
         assert run_benchmark(specs, reference, quiet=True).ok
 
         def records(s: ResultsStore) -> dict:
-            return {r.path.name: [{k: v for k, v in x.to_dict().items() if k != "wall_s"} for x in r.records()]
+            return {r.path.name: [{k: v for k, v in x.flat().items() if k != "wall_s"} for x in r.records()]
                     for r in s.runs("momentum")}
 
         assert records(store) == records(reference)

@@ -13,12 +13,14 @@ PRESET = """seeds = 1
 reference = { name = "lagrangian", params = { lam0 = 0.0 } }
 [[experiment]]
 env = "icrl/Grid-v0"
+learner = "policy-iteration"
 budget = { iterations = 2 }
   [[experiment.algo]]
   name = "lagrangian"
   grid = { lam0 = [0.0, -1.0] }
 [[experiment]]
 env = "icrl/Grid-v0"
+learner = "policy-iteration"
 env_kwargs = { slip = 0.2 }
 smoke = true
 budget = { iterations = 2 }

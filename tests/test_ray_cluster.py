@@ -32,6 +32,7 @@ PRESET = f"""description = "the Ray cluster test: al-rl on an 8x40 grid, about 4
 seeds = {SEEDS}
 [[experiment]]
 env = "icrl/Grid-v0"
+learner = "policy-iteration"
 env_kwargs = {{ rows = 8, cols = 40 }}
 budget = {{ iterations = {ITERATIONS} }}
   [[experiment.algo]]

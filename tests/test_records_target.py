@@ -26,7 +26,8 @@ def test_records_carry_the_env_target_of_the_run(tmp_path):
 
 
 def test_tabular_records_carry_the_grid_target_or_nan(tmp_path):
-    spec = RunSpec("t", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 0.2}), "icrl/Grid-v0", 0, Budget(iterations=2))
+    spec = RunSpec("t", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 0.2}), "icrl/Grid-v0", 0, Budget(iterations=2),
+                   learner="policy-iteration")
     store = ResultsStore(tmp_path)
     assert execute(spec, store) == "done"
     target = envs.target_of(gym.make("icrl/Grid-v0"))

@@ -25,16 +25,18 @@ K = 4
 
 def _record(k: int, solved: bool, violation: float, ret: float, steps: int = 0,
             target: tuple[float, float] = (-3.0, 0.5)) -> IterationRecord:
-    return IterationRecord(k=k, env_steps=steps * (k + 1), wall_s=0.01 * (k + 1), lam=-0.1 * k, rho=1.0, eval_return=ret,
+    return IterationRecord(k=k, env_steps=steps * (k + 1), wall_s=0.01 * (k + 1), eval_return=ret,
                            eval_violation=violation, eval_discounted_violation=violation, train_violation=float(k),
-                           train_violation_steps=k, solved=solved, target_return=target[0], target_tolerance=target[1])
+                           train_violation_steps=k, solved=solved, target_return=target[0], target_tolerance=target[1],
+                           diagnostics={"lam": -0.1 * k, "rho": 1.0})
 
 
 def add_run(store: ResultsStore, algo: str, params: dict, seed: int, solved: list[bool], final_violation: float = 0.0,
             final_return: float = -2.0, steps_per_iter: int = 0, env_id: str = "icrl/Grid-v0", benchmark: str = "hand",
             curve: bool = False, target: tuple[float, float] = (-3.0, 0.5), **spec_fields) -> RunSpec:
     """One finished run: `solved[k]` per iteration, the last iterate with the given return and violation."""
-    spec = RunSpec(benchmark, algo, params, env_id, seed, Budget(len(solved), steps_per_iter), **spec_fields)
+    spec = RunSpec(benchmark, algo, params, env_id, seed, Budget(len(solved), steps_per_iter),
+                   **{"learner": "policy-iteration", **spec_fields})
     return write_run(store, spec, solved, final_violation, final_return, curve, target)
 
 
@@ -279,7 +281,7 @@ def test_a_configuration_whose_runs_all_failed_ranks_last_and_its_failures_are_l
     nan = (math.nan, math.nan)
     for seed in range(2):  # no target: convergence undefined, so only failure status and return can order the rows
         add_run(s, "lagrangian", {}, seed, [False] * K, target=nan, final_violation=0.0)
-        _failed_run(s, RunSpec("hand", "al-rl", {"rho0": 0.5}, "icrl/Grid-v0", seed, Budget(K)),
+        _failed_run(s, RunSpec("hand", "al-rl", {"rho0": 0.5}, "icrl/Grid-v0", seed, Budget(K), learner="policy-iteration"),
                     "RuntimeError: the learner diverged\nmore detail")
     board = leaderboard(runs_frame(s), reps=200)
     assert list(board.algo) == ["lagrangian", "al-rl"] and bool(board.iloc[1].all_failed)
@@ -296,7 +298,8 @@ def test_a_partial_store_says_in_the_table_which_runs_are_not_finished(tmp_path:
     for seed in range(2):
         add_run(s, "lagrangian", {}, seed, [False, True, True])
     for algo, params, seed in running:  # lagrangian: 2 done, 1 still running; al-rl: all 3 running
-        _unfinished_run(s, RunSpec("hand", algo, params, "icrl/Grid-v0", seed, Budget(3)), {"status": "running"})
+        _unfinished_run(s, RunSpec("hand", algo, params, "icrl/Grid-v0", seed, Budget(3),
+                                   learner="policy-iteration"), {"status": "running"})
     board = leaderboard(runs_frame(s), reps=200)
     assert _cells(board, 0)["seeds"] == "2, 1 unfinished"
     assert _cells(board, 1)["seeds"] == "0, 3 unfinished" and _cells(board, 1)["meets constraint"] == "—"
@@ -310,7 +313,8 @@ def test_a_preset_report_shows_only_its_current_configurations_unless_asked(tmp_
     current = [spec for spec in load_preset("tabular").expand(resolve=ALGORITHMS.resolve) if spec.seed == 0][:2]
     for spec in current:
         write_run(s, spec, [False] * spec.budget.iterations)
-    stale = RunSpec("tabular", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 123.0}), "icrl/Grid-v0", 0, current[0].budget)
+    stale = RunSpec("tabular", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 123.0}), "icrl/Grid-v0", 0, current[0].budget,
+                    learner="policy-iteration")
     write_run(s, stale, [False] * stale.budget.iterations)
     text = build_report(s, tmp_path / "a", benchmark="tabular")[0].read_text()
     assert "| al-rl" not in text and current[0].algo in text
@@ -371,7 +375,8 @@ def test_the_header_counts_only_the_runs_shown_and_says_how_many_the_preset_left
     spec = load_preset("tabular").expand(resolve=ALGORITHMS.resolve)[0]
     write_run(s, spec, [False] * spec.budget.iterations)
     for rho0 in (123.0, 456.0):  # runs the preset does not name (any more)
-        stale = RunSpec("tabular", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": rho0}), "icrl/Grid-v0", 7, spec.budget)
+        stale = RunSpec("tabular", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": rho0}), "icrl/Grid-v0", 7, spec.budget,
+                        learner="policy-iteration")
         write_run(s, stale, [False] * stale.budget.iterations)
     text = build_report(s, tmp_path / "a", benchmark="tabular")[0].read_text()
     assert "- **runs**: 1 done\n" in text

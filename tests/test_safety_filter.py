@@ -208,7 +208,7 @@ def test_a_short_ppo_run_through_the_invariant_filter_never_violates_while_train
         assert execute(spec, store) == "done", store.run(spec).status().get("traceback")
         records[filter_name] = store.run(spec).records()[-1]
     assert records["invariant"].train_violation == 0.0 and records["invariant"].eval_violation == 0.0
-    assert records["invariant"].projected_steps > 0
+    assert records["invariant"].diagnostics["projected_steps"] > 0
     assert records["one-step"].train_violation > 0.0
 
 
@@ -252,8 +252,10 @@ def test_the_presets_set_the_layer_settings_on_the_safety_layer_only():
     runs = load_preset("highway").expand()
     assert all(not any(k.startswith("safety") for k in r.learner_kwargs) for r in runs)
     assert {dict(r.params).get("pretrain_steps") for r in runs if r.algo == "safety-layer"} == {300}
-    pendulum = [r for r in load_preset("pendulum").expand() if r.algo == "safety-layer"]
+    pendulum = [r for r in load_preset("paper").expand() if r.algo == "safety-layer" and "Pendulum" in r.env_id]
     assert pendulum and all(r.params["signal"] == "-obstacle_margin" for r in pendulum)
+    # the pendulum preset runs rejax:PPO, whose JAX solver has no safety layer
+    assert not [r for r in load_preset("pendulum").expand() if r.algo == "safety-layer"]
 
 
 def test_an_env_without_an_invariant_set_is_refused_before_training():

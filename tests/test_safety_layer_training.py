@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import gymnasium as gym
@@ -105,14 +104,16 @@ def test_safety_layer_run_differs_from_the_unconstrained_run_in_training_violati
         runs[algo] = store.run(spec).records()[-1]
     assert runs["safety-layer"].env_steps == runs["unconstrained"].env_steps == STEPS
     assert runs["safety-layer"].train_violation < runs["unconstrained"].train_violation
-    assert runs["safety-layer"].projected_steps > 0 and math.isnan(runs["unconstrained"].projected_steps)
+    projected = runs["safety-layer"].diagnostics["projected_steps"]
+    assert projected > 0 and "projected_steps" not in runs["unconstrained"].diagnostics
 
-    from icrl_bench.reports.notes import projection_lines
+    from icrl_bench.reports.notes import diagnostic_lines
     from icrl_bench.suite.tables import runs_frame
 
-    lines = projection_lines(runs_frame(store, "t"))
-    assert [label for label, _ in lines] == ["safety layer"]  # the layer's effect is in the report, the others' not
-    assert f"it changed {runs['safety-layer'].projected_steps:,.0f} training steps' actions (mean over 1 seeds)" in lines[0][1]
+    lines = [text for _, text in diagnostic_lines(runs_frame(store, "t"))]  # the layer's effect is in the report
+    layer = [text for text in lines if text.startswith("safety-layer")]
+    assert len(layer) == 1 and f"projected_steps {projected:.3g}" in layer[0]
+    assert not any("projected_steps" in text for text in lines if not text.startswith("safety-layer"))
 
 
 def _layer(model: str, **kwargs) -> SafetyLayer:

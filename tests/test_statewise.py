@@ -97,12 +97,13 @@ def test_the_exact_solver_hands_the_rule_each_states_discounted_violation():
 
 def _spec(benchmark: str, iterations: int) -> RunSpec:
     params = ALGORITHMS.resolve("statewise-lagrangian", {"lr": 0.1})
-    return RunSpec(benchmark, "statewise-lagrangian", params, "icrl/GridTwoConstraints-v0", 0, Budget(iterations=iterations))
+    return RunSpec(benchmark, "statewise-lagrangian", params, "icrl/GridTwoConstraints-v0", 0, Budget(iterations=iterations),
+                   learner="policy-iteration")
 
 
 def _records(store: ResultsStore, spec: RunSpec, **kwargs: object) -> list[dict]:
     assert execute(spec, store, **kwargs) in ("done", "interrupted"), store.run(spec).status().get("traceback")
-    return [{**r.to_dict(), "wall_s": 0} for r in store.run(spec).records()]
+    return [{**r.flat(), "wall_s": 0} for r in store.run(spec).records()]
 
 
 def test_through_the_runner_it_ends_at_p_star_and_a_stopped_run_resumes_to_identical_records(tmp_path):
@@ -110,7 +111,8 @@ def test_through_the_runner_it_ends_at_p_star_and_a_stopped_run_resumes_to_ident
     reference = _records(store, _spec("reference", 30))
     last = reference[-1]
     assert last["eval_violation"] == 0 and last["eval_return"] == pytest.approx(last["optimum"], abs=1e-9)
-    assert len({tuple(r["lams"]) for r in reference}) > 3  # the table kept moving for many iterations
+    tables = {tuple(v for k, v in r.items() if k.startswith("lam_g")) for r in reference}
+    assert len(tables) > 3  # the table kept moving for many iterations
     cut = _spec("cut", 30)
     assert len(_records(store, cut, should_stop=lambda: len(store.run(cut).records()) == 4)) == 4
     assert json.loads((store.run(cut).checkpoint_dir / "outer.json").read_text())["multipliers"]["table"]  # mid-run

@@ -8,6 +8,7 @@ import pytest
 from icrl_bench.baselines.multipliers import Multipliers
 from icrl_bench.baselines.outer_loop import MultiplierMethod
 from icrl_bench.suite.execution import execute
+from icrl_bench.suite.records import IterationRecord
 from icrl_bench.suite.registry import ALGORITHMS
 from icrl_bench.suite.runner import run_benchmark
 from icrl_bench.suite.spec import Budget, RunSpec, load_preset
@@ -16,7 +17,7 @@ from icrl_bench.suite.store import ResultsStore, atomic_write
 
 def _spec(algo="al-rl", params=None, iterations=6, seed=0, benchmark="t"):
     resolved = ALGORITHMS.resolve(algo, {"rho0": 0.2} if params is None else params)
-    return RunSpec(benchmark, algo, resolved, "icrl/Grid-v0", seed, Budget(iterations))
+    return RunSpec(benchmark, algo, resolved, "icrl/Grid-v0", seed, Budget(iterations), learner="policy-iteration")
 
 
 @pytest.fixture
@@ -170,6 +171,18 @@ def test_records_are_strict_json_with_null_for_what_is_undefined(tmp_path):
 
     text = (store.run(spec).path / "iterations.jsonl").read_text()
     rows = [json.loads(line, parse_constant=refuse) for line in text.splitlines()]
-    assert rows[0]["projected_steps"] is None  # no safety layer on this run
     assert all(isinstance(row["eval_return"], float) for row in rows)
-    assert math.isnan(store.run(spec).records()[0].projected_steps)
+    assert math.isnan(IterationRecord.from_dict({**rows[0], "dual": None}).dual)  # null is read as undefined
+
+
+def test_records_of_the_schema_before_diagnostics_still_load(tmp_path):
+    """Stores written when lam, rho, lams and projected_steps were record fields read them as diagnostics."""
+    store, spec = ResultsStore(tmp_path), _spec(iterations=1)
+    execute(spec, store)
+    row = json.loads((store.run(spec).path / "iterations.jsonl").read_text().splitlines()[0])
+    old = {k: v for k, v in row.items() if k != "diagnostics"} | {"lam": -0.5, "rho": 2.0, "lams": [-0.2, -0.3],
+                                                                     "projected_steps": None}
+    assert IterationRecord.from_dict(old).diagnostics == {"lam": -0.5, "rho": 2.0, "lam_g1": -0.2, "lam_g2": -0.3}
+    assert IterationRecord.from_dict(old).flat()["lam_g2"] == -0.3
+    with pytest.raises(ValueError, match="diagnostics"):
+        IterationRecord.from_dict({**row, "diagnostics": {"lam": "big"}})

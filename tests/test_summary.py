@@ -21,6 +21,7 @@ GRID = """seeds = 2
 include = ["_paper-claims"]
 [[experiment]]
 env = "icrl/Grid-v0"
+learner = "policy-iteration"
 budget = { iterations = 4 }
   [[experiment.algo]]
   name = "lagrangian"
@@ -35,6 +36,7 @@ budget = { iterations = 4 }
 TWO = """seeds = 2
 [[experiment]]
 env = "icrl/GridTwoConstraints-v0"
+learner = "policy-iteration"
 budget = { iterations = 3 }
   [[experiment.algo]]
   name = "lagrangian"

@@ -16,9 +16,11 @@ from icrl_bench.suite.tables import config_id, iterations_frame, runs_frame
 def test_config_labels_show_whatever_varies_and_nothing_else(tmp_path):
     store = ResultsStore(tmp_path)
     specs = [
-        RunSpec("b", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": r}), "icrl/Grid-v0", 0, Budget(2)) for r in (0.5, 1.0)
+        RunSpec("b", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": r}), "icrl/Grid-v0", 0, Budget(2),
+                learner="policy-iteration") for r in (0.5, 1.0)
     ] + [
-        RunSpec("b", "safety-layer", {}, "icrl/Grid-v0", 0, Budget(2), env_kwargs=kw) for kw in ({}, {"slip": 0.1})
+        RunSpec("b", "safety-layer", {}, "icrl/Grid-v0", 0, Budget(2), env_kwargs=kw,
+                learner="policy-iteration") for kw in ({}, {"slip": 0.1})
     ]
     for spec in specs:
         assert execute(spec, store) == "done"
@@ -26,7 +28,7 @@ def test_config_labels_show_whatever_varies_and_nothing_else(tmp_path):
     assert sorted(runs.config) == ["al-rl rho0=0.5", "al-rl rho0=1", "safety-layer env.slip=0.1",  # c_rho = 1 in both
                                    "safety-layer env.slip=default"]
     assert "c_rho" not in runs and set(runs["params.c_rho"].dropna()) == {1.0}  # AL-RL's parameter, as any other's
-    assert list(runs.sort_values("config").rho0) == [0.5, 1.0, 0.0, 0.0]  # the rho pi_0 was trained with, every rule's
+    assert "rho0" not in runs and list(runs.sort_values("config")["diagnostic: rho"]) == [0.5, 1.0, 0.0, 0.0]  # the rule's own
     iters = iterations_frame(store)
     assert len(iters) == 8 and set(iters.config) == set(runs.config)
 
@@ -35,7 +37,7 @@ def _write(store: ResultsStore, spec: RunSpec) -> None:
     """A finished run with two solved iterations (hand-made records, no training)."""
     run = store.run(spec)
     run.write_spec(spec)
-    run.write_records([IterationRecord(k=k, env_steps=100 * (k + 1), wall_s=0.1, lam=0.0, rho=0.0, eval_return=1.0,
+    run.write_records([IterationRecord(k=k, env_steps=100 * (k + 1), wall_s=0.1, eval_return=1.0,
                                        eval_violation=0.0, eval_discounted_violation=0.0, train_violation=0.0,
                                        train_violation_steps=0, solved=True, target_return=0.0, target_tolerance=0.0)
                        for k in range(spec.budget.iterations)])
@@ -68,9 +70,10 @@ def test_runs_that_differ_in_one_spec_field_are_separate_rows_with_distinct_labe
 
 def test_flattened_spec_columns_are_nan_only_where_a_field_does_not_apply(tmp_path):
     store = ResultsStore(tmp_path)
-    al = RunSpec("b", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 2.0}), "icrl/Grid-v0", 0, Budget(2))
+    al = RunSpec("b", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 2.0}), "icrl/Grid-v0", 0, Budget(2),
+                 learner="policy-iteration")
     rs = RunSpec("b", "reward-shaping", ALGORITHMS.resolve("reward-shaping", {"c": 5.0}), "icrl/Grid-v0", 0, Budget(3),
-                 env_kwargs={"slip": 0.1})
+                 env_kwargs={"slip": 0.1}, learner="policy-iteration")
     for spec in (al, rs):
         _write(store, spec)
     for frame in (runs_frame(store), iterations_frame(store)):
@@ -80,4 +83,4 @@ def test_flattened_spec_columns_are_nan_only_where_a_field_does_not_apply(tmp_pa
         assert by.at["reward-shaping", "params.c"] == 5.0 and math.isnan(by.at["al-rl", "params.c"])
         assert by.at["reward-shaping", "env_kwargs.slip"] == 0.1 and math.isnan(by.at["al-rl", "env_kwargs.slip"])
         assert list(by.budget_iterations) == [2, 3] and "budget_steps_per_iter" in by and "budget_eval_episodes" in by
-        assert by.at["al-rl", "config_id"] == config_id(al) and by.at["al-rl", "rho0"] == 0.0  # the first record's rho
+        assert by.at["al-rl", "config_id"] == config_id(al)

@@ -255,7 +255,7 @@ def _points(algo: dict) -> list[dict]:
 
 
 def test_env_without_constraint_info_is_refused_before_training(tmp_path, finished, capsys):
-    body = _grid().replace("icrl/Grid-v0", "CartPole-v1")
+    body = _grid(experiment='learner = "policy-iteration"').replace("icrl/Grid-v0", "CartPole-v1")
     err = _refused(finished, ["run", str(_preset(tmp_path, body))], capsys)
     assert "env `CartPole-v1` reports no info[\"constraint\"] nor info[\"cost\"] from step(), so `al-rl` cannot see the " \
            "constraint: return info[\"constraint\"] = h (<= 0 is safe) and info[\"cost\"] = max(h, 0) from step()" in err
@@ -269,8 +269,15 @@ def test_learner_that_cannot_act_in_the_action_space_is_refused_before_training(
     assert not (finished / "mine").exists()
 
 
-def test_tabular_learner_on_a_continuous_env(tmp_path, finished, capsys):
+def test_an_experiment_on_an_env_without_a_default_learner_must_name_one(tmp_path, finished, capsys):
     body = _grid().replace("icrl/Grid-v0", "icrl/LinearSystem-v0")
+    err = _refused(finished, ["run", str(_preset(tmp_path, body))], capsys)
+    assert "(env icrl/LinearSystem-v0): no `learner`, and the env declares no default one: name one" in err
+    assert load_preset(str(_preset(tmp_path, _grid()))).expand()[0].learner == "policy-iteration"  # the grid's own
+
+
+def test_tabular_learner_on_a_continuous_env(tmp_path, finished, capsys):
+    body = _grid(experiment='learner = "policy-iteration"').replace("icrl/Grid-v0", "icrl/LinearSystem-v0")
     err = _refused(finished, ["run", str(_preset(tmp_path, body))], capsys)
     assert "learner `policy-iteration` needs an env with a tabular `.model`; icrl/LinearSystem-v0 has none" in err
 

@@ -14,7 +14,8 @@ SHORT, LONG = 200, 1600
 
 def _seconds(root: Path, iterations: int) -> float:
     """Wall time of one fresh grid run of `iterations` outer iterations, store writes included."""
-    spec = RunSpec("k", "lagrangian", ALGORITHMS.resolve("lagrangian", {}), "icrl/Grid-v0", 0, Budget(iterations))
+    spec = RunSpec("k", "lagrangian", ALGORITHMS.resolve("lagrangian", {}), "icrl/Grid-v0", 0, Budget(iterations),
+                   learner="policy-iteration")
     t0 = time.perf_counter()
     assert execute(spec, ResultsStore(root)) == "done"
     return time.perf_counter() - t0
