@@ -24,7 +24,8 @@ def test_algorithm_on_the_grid(name, tmp_path):
     records = store.run(spec).records()
     assert [r.k for r in records] == [0, 1, 2]
     for r in records:
-        assert r.diagnostics["lam"] <= 0 and r.diagnostics["rho"] >= 0 and r.eval_violation >= 0 and r.train_violation >= 0
+        assert r.diagnostics.get("lam", 0.0) <= 0 and r.diagnostics.get("rho", 0.0) >= 0  # where a rule keeps them
+        assert r.eval_violation >= 0 and r.train_violation >= 0
         assert not r.non_finite() and math.isfinite(r.optimum) and r.dual >= r.optimum - 1e-9  # weak duality
         assert r.eval_return <= r.optimum + 1e-9 or r.eval_violation > 0  # nothing feasible beats p*
     assert [r.train_violation for r in records] == sorted(r.train_violation for r in records)
