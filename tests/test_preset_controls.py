@@ -24,17 +24,14 @@ def _lam0_controls(exp: dict) -> tuple[list[float], list[float]]:
     return sorted(-r / 2 for r in rho0), sorted(lam0)
 
 
-def test_pendulum_runs_the_lam0_matched_lagrangian_for_each_rho0_on_both_costs():
-    experiments = load_preset("pendulum").experiments
-    assert [dict(exp.get("env_kwargs", {})) for exp in experiments] == [{}, {"cost": "depth"}]
-    for exp in experiments:
-        expected, found = _lam0_controls(exp)
-        assert expected == found and len(found) >= 1
-    indicator, depth = ([a["name"] for a in exp["algo"]] for exp in experiments)
-    # the same families on both costs; the per-rollout Lagrangians on the continuous one only (to fit 45 minutes)
-    assert [n for n in depth if n not in indicator] == ["pid-lagrangian"]
-    assert sorted(set(indicator)) == sorted(set(depth) - {"pid-lagrangian"})
-    per_rollout = [a for a in experiments[1]["algo"] if {"update_every"} & set(a.get("params", {}))]
+def test_pendulum_runs_the_lam0_matched_lagrangian_for_each_rho0_and_the_per_rollout_lagrangians_on_depth():
+    # the 0/1-indicator block and the safety layer are cut (rejax:PPO at 30 seeds; the JAX solver has no safety layer)
+    (exp,) = load_preset("pendulum").experiments
+    assert dict(exp.get("env_kwargs", {})) == {"cost": "depth"}
+    expected, found = _lam0_controls(exp)
+    assert expected == found and len(found) >= 1
+    assert {a["name"] for a in exp["algo"]} == FAMILIES - {"safety-layer"}
+    per_rollout = [a for a in exp["algo"] if {"update_every"} & set(a.get("params", {}))]
     assert sorted(a["name"] for a in per_rollout) == ["lagrangian", "pid-lagrangian"]
 
 

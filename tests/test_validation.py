@@ -63,7 +63,7 @@ def test_unknown_preset(finished, capsys):
 def test_missing_preset_file(tmp_path, finished, capsys):
     err = _refused(finished, ["run", str(tmp_path / "nope.toml")], capsys)
     assert f"preset file `{tmp_path / 'nope.toml'}` does not exist" in err
-    assert "shipped presets: car-following, car-following-tuning, cheetah," in err
+    assert "shipped presets: car-following, car-following-jax-tuning, car-following-tuning, cheetah," in err
 
 
 def test_unknown_executor(finished, capsys):
