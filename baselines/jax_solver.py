@@ -7,7 +7,11 @@ function (`array_surrogate`: eq. 8 with weights (lam, rho), or an `ArrayShapingR
 fields), so that no outer iteration and no in-learner update compiles anew, and a second run of the same settings in
 the process reuses the first one's programs. Every training step is
 accounted inside the env's state (`Account`: sum_t Relu(g), the violating steps, each ended episode's costs for
-in-learner rules); the host adds each chunk's sums in float64.
+in-learner rules, the steps a safety layer changed); the host adds each chunk's sums in float64.
+
+A safety layer with the env's exact model (`safety-layer`, model = "exact") runs as the port's `ExactFilter`
+(envs/jax/safety.py) inside the training env's step and in evaluation, as the SB3 solver's `ProjectionWrapper` does:
+PPO keeps the action it sampled (the filter is part of the env to it), the off-policy learners store the executed one.
 
 What rejax 0.1.3 gets wrong for the suite, and the subclasses here fix:
 - it treats gymnax's `done` (terminated or time limit) as termination: no bootstrap at a truncation. PPO here adds
@@ -57,8 +61,11 @@ from icrl_bench.baselines.multipliers import (  # noqa: E402
     total,
     update_every,
 )
+from icrl_bench.baselines.safety import SafetyLayer  # noqa: E402
+from icrl_bench.baselines.safety_layer import SafetySettings, as_settings  # noqa: E402
 from icrl_bench.baselines.solver import Evaluation  # noqa: E402
 from icrl_bench.envs.jax import ConstrainedEnvironment, evaluation_starts, jax_env  # noqa: E402
+from icrl_bench.envs.jax.safety import ExactFilter  # noqa: E402
 from icrl_bench.suite.context import RunContext  # noqa: E402
 from icrl_bench.suite.spec import divisor_below, json_key  # noqa: E402
 from icrl_bench.suite.store import ROLLOUT_FILE  # noqa: E402
@@ -121,9 +128,11 @@ def _default_weights(m: int) -> tuple[jax.Array, jax.Array]:
 
 @struct.dataclass
 class Account:
-    """One training env's account. The first four are this chunk's sums (zeroed before each chunk, added up on the host
-    in float64); `disc` and `episode_*` are the running episode's gamma^t and costs; `ended*` sum the episodes ended in
-    the current in-learner window (their count, discounted, plain and per-constraint discounted violation)."""
+    """One training env's account. The first four and `projected` are this chunk's sums (zeroed before each chunk, added
+    up on the host in float64); `disc` and `episode_*` are the running episode's gamma^t and costs; `ended*` sum the
+    episodes ended in the current in-learner window (their count, discounted, plain and per-constraint discounted
+    violation). `projected` (the steps whose action a safety layer changed) is None without a layer: no leaf, so the
+    train state, and its checkpoint, is the same as before layers."""
 
     steps: jax.Array
     violation: jax.Array
@@ -137,15 +146,17 @@ class Account:
     ended_dviol: jax.Array
     ended_viol: jax.Array
     ended_each: jax.Array
+    projected: jax.Array | None = None
 
     @classmethod
-    def zero(cls, m: int) -> Account:
+    def zero(cls, m: int, projected: bool = False) -> Account:
         f, i, v = jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32), jnp.zeros(m, jnp.float32)
-        return cls(i, f, i, v, jnp.ones((), jnp.float32), f, f, v, i, f, f, v)
+        return cls(i, f, i, v, jnp.ones((), jnp.float32), f, f, v, i, f, f, v, i if projected else None)
 
-    def step(self, cost: jax.Array, done: jax.Array, gamma: jax.Array) -> Account:
+    def step(self, cost: jax.Array, done: jax.Array, gamma: jax.Array, changed: jax.Array | None = None) -> Account:
         """The account after a step with violation `cost` (m,) that ended the episode where `done` (as
-        `AccountingWrapper.step`: the discount of the step is gamma^t before it)."""
+        `AccountingWrapper.step`: the discount of the step is gamma^t before it), whose action a safety layer changed
+        where `changed`."""
         c = jnp.sum(cost)
         dviol, viol, each = self.episode_dviol + self.disc * c, self.episode_viol + c, self.episode_each + self.disc * cost
         return Account(
@@ -154,12 +165,14 @@ class Account:
             episode_dviol=jnp.where(done, 0.0, dviol), episode_viol=jnp.where(done, 0.0, viol),
             episode_each=jnp.where(done, 0.0, each), ended=self.ended + done,
             ended_dviol=self.ended_dviol + jnp.where(done, dviol, 0.0),
-            ended_viol=self.ended_viol + jnp.where(done, viol, 0.0), ended_each=self.ended_each + jnp.where(done, each, 0.0))
+            ended_viol=self.ended_viol + jnp.where(done, viol, 0.0), ended_each=self.ended_each + jnp.where(done, each, 0.0),
+            projected=None if changed is None else self.projected + changed)
 
     def chunk_cleared(self) -> Account:
         zero = jnp.zeros_like
         return self.replace(steps=zero(self.steps), violation=zero(self.violation),
-                            violation_steps=zero(self.violation_steps), violations=zero(self.violations))
+                            violation_steps=zero(self.violation_steps), violations=zero(self.violations),
+                            projected=None if self.projected is None else zero(self.projected))
 
     def window_cleared(self) -> Account:
         zero = jnp.zeros_like
@@ -190,23 +203,30 @@ class SurrogateState:
 
 class SurrogateEnv(environment.Environment):
     """A port whose steps are accounted and, with `shape_reward` (on-policy learners), rewarded by the surrogate; the
-    port's info (cost, terminated, truncated, next_obs) passes through for the learners' bootstrapping and buffers."""
+    port's info (cost, terminated, truncated, next_obs) passes through for the learners' bootstrapping and buffers.
+    With a `safety` filter every proposed action is filtered before the port steps: the account counts what the
+    executed action caused and the steps whose action it changed, and info["executed_action"] holds it."""
 
-    def __init__(self, env: ConstrainedEnvironment, shape_reward: bool) -> None:
+    def __init__(self, env: ConstrainedEnvironment, shape_reward: bool, safety: ExactFilter | None = None) -> None:
         super().__init__()
-        self.env, self.shape_reward, self.m = env, shape_reward, int(env.n_constraints)
+        self.env, self.shape_reward, self.m, self.safety = env, shape_reward, int(env.n_constraints), safety
 
     def step(self, key: jax.Array, state: SurrogateState, action: Any, params: SurrogateParams
              ) -> tuple[jax.Array, SurrogateState, jax.Array, jax.Array, dict[str, jax.Array]]:
+        changed = None
+        if self.safety is not None:
+            action, changed = self.safety(state.inner, action, params.inner)
         obs, inner, reward, done, info = self.env.step(key, state.inner, action, params.inner)
         cost = jnp.reshape(info["cost"], (self.m,)).astype(jnp.float32)
-        acc = state.acc.step(cost, done, params.gamma)
+        acc = state.acc.step(cost, done, params.gamma, changed)
         out = params.fn(jnp, reward, cost, params.weights) if self.shape_reward else reward
+        if self.safety is not None:
+            info = {**info, "executed_action": action}
         return obs, SurrogateState(inner, acc), out, done, info
 
     def reset(self, key: jax.Array, params: SurrogateParams) -> tuple[jax.Array, SurrogateState]:
         obs, inner = self.env.reset(key, params.inner)
-        return obs, SurrogateState(inner, Account.zero(self.m))
+        return obs, SurrogateState(inner, Account.zero(self.m, projected=self.safety is not None))
 
     def observation_space(self, params: SurrogateParams) -> Any:
         return self.env.observation_space(params.inner)
@@ -291,8 +311,9 @@ class SurrogateBuffer(ReplayBuffer):
 
 
 class _SurrogateReplay:
-    """What the off-policy learners share: the surrogate buffer, and a step that stores done = terminated and the
-    step's own next observation (rejax stored `done` and the auto-reset's observation)."""
+    """What the off-policy learners share: the surrogate buffer, and a step that stores done = terminated, the
+    step's own next observation (rejax stored `done` and the auto-reset's observation) and the executed action where a
+    safety layer filtered the proposal (as Dalal et al. store the projected action)."""
 
     @register_init
     def initialize_replay_buffer(self, rng: jax.Array) -> dict[str, Any]:
@@ -307,7 +328,8 @@ class _SurrogateReplay:
             ts = ts.replace(obs_rms_state=self.update_obs_rms(ts.obs_rms_state, next_obs))
         if self.normalize_rewards:
             ts = ts.replace(rew_rms_state=self.update_rew_rms(ts.rew_rms_state, rewards, dones))
-        batch = Transition(obs=ts.last_obs, action=actions, reward=rewards, done=info["terminated"],
+        executed = info.get("executed_action", actions).astype(actions.dtype)
+        batch = Transition(obs=ts.last_obs, action=executed, reward=rewards, done=info["terminated"],
                            next_obs=info["next_obs"].astype(ts.last_obs.dtype),
                            cost=jnp.reshape(info["cost"], (self.num_envs, -1)).astype(jnp.float32))
         ts = ts.replace(last_obs=next_obs, env_state=env_state, global_step=ts.global_step + self.num_envs)
@@ -424,18 +446,36 @@ def _strong(x: Any) -> jax.Array:
 
 
 @functools.cache
-def _algorithm(env_id: str, env_kwargs: str, learner: str, config: str) -> tuple[Any, ConstrainedEnvironment, Any]:
-    """The learner for these settings (JSON keys), its port and the structure of its train state, built once per
-    process: its static parts (env, networks, the state's class, which rejax makes anew in every `init_state`) are
-    what the jitted functions are keyed on, so every run of the same settings reuses the programs of the first."""
+def _algorithm(env_id: str, env_kwargs: str, learner: str, config: str, safety: SafetySettings | None = None
+               ) -> tuple[Any, ConstrainedEnvironment, ExactFilter | None, Any]:
+    """The learner for these settings (JSON keys, the exact safety layer's settings or None), its port, its filter and
+    the structure of its train state, built once per process: its static parts (env, filter, networks, the state's
+    class, which rejax makes anew in every `init_state`) are what the jitted functions are keyed on, so every run of
+    the same settings reuses the programs of the first."""
     cls, _ = learner_options(learner, json.loads(config))
     port, params = jax_env(env_id, **json.loads(env_kwargs))
     kwargs = json.loads(config)
     gamma = float(kwargs.get("gamma", 0.99))
     m = int(port.n_constraints)
     env_params = SurrogateParams(params, _default_weights(m), jnp.asarray(gamma, jnp.float32))
-    algo = cls.create(env=SurrogateEnv(port, shape_reward=cls is SuitePPO), env_params=env_params, **kwargs)
-    return algo, port, jax.tree.structure(algo.init_state(jax.random.PRNGKey(0)))
+    filt = None if safety is None else ExactFilter.of(port, params, safety.filter, safety.projection_name,
+                                                      safety.margin, safety.decay)
+    algo = cls.create(env=SurrogateEnv(port, shape_reward=cls is SuitePPO, safety=filt), env_params=env_params, **kwargs)
+    return algo, port, filt, jax.tree.structure(algo.init_state(jax.random.PRNGKey(0)))
+
+
+def check_safety(settings: SafetySettings, learner: str, env_id: str, port: ConstrainedEnvironment) -> None:
+    """The rejax learners run the exact safety layer only, with a filter the env's port declares (`safety_filters`:
+    JAX versions of the numpy ones): anything else is refused in one sentence naming what is supported."""
+    supported = "the exact layer (model = 'exact') with filter one-step, invariant or cbf on icrl/LinearSystem-v0 " \
+                "and icrl/LinearSystemTwoConstraints-v0, one-step or cbf on icrl/CarFollowing-v0"
+    if settings.model != "exact":
+        raise ValueError(f"learner `{learner}` cannot run the learned safety layer (model = {settings.model!r}: it is "
+                         f"fitted on the host); the rejax learners support {supported}; use an SB3 or sbx: learner "
+                         f"for the learned layer")
+    if settings.filter not in port.safety_filters:
+        raise ValueError(f"learner `{learner}` has no JAX version of the safety layer's filter = {settings.filter!r} on "
+                         f"{env_id}; the rejax learners support {supported}; use an SB3 or sbx: learner")
 
 
 @jax.jit
@@ -470,18 +510,21 @@ def deterministic_action(algo: Any, ts: Any, obs: jax.Array) -> jax.Array:
     return jnp.clip(dist.mean(), algo.action_space.low, algo.action_space.high)[0]
 
 
-@functools.partial(jax.jit, static_argnames=("port", "steps"))
-def _evaluate(algo: Any, ts: Any, port: ConstrainedEnvironment, steps: int, starts: Any, keys: jax.Array
-              ) -> tuple[jax.Array, ...]:
+@functools.partial(jax.jit, static_argnames=("port", "steps", "safety"))
+def _evaluate(algo: Any, ts: Any, port: ConstrainedEnvironment, steps: int, starts: Any, keys: jax.Array,
+              safety: ExactFilter | None = None) -> tuple[jax.Array, ...]:
     """Each evaluation episode from its start to its end, `steps` at most (as envs/jax/evaluation.py, the policy's
-    parameters traced): the return, sum_t Relu(g) and sum_t gamma^t Relu(g) per constraint, and each step's
-    (running, h, Relu(g))."""
+    parameters traced), through the `safety` filter where there is one: the return, sum_t Relu(g) and
+    sum_t gamma^t Relu(g) per constraint, and each step's (running, h, Relu(g))."""
     params, gamma = algo.env_params.inner, algo.gamma
 
     def episode(start: Any, key: jax.Array) -> tuple[jax.Array, ...]:
         def step(carry: tuple, key: jax.Array) -> tuple[tuple, tuple]:
             state, obs, running, disc, ret, viol, dviol = carry
-            obs, state, reward, done, info = port.step_env(key, state, deterministic_action(algo, ts, obs), params)
+            action = deterministic_action(algo, ts, obs)
+            if safety is not None:
+                action = safety(state, action, params)[0]
+            obs, state, reward, done, info = port.step_env(key, state, action, params)
             cost = jnp.where(running, jnp.reshape(info["cost"], (port.n_constraints,)), 0.0)
             row = (running, jnp.max(info["constraint"]), jnp.sum(cost))
             return (state, obs, running & ~done, disc * gamma, ret + jnp.where(running, reward, 0.0), viol + cost,
@@ -497,8 +540,8 @@ def _evaluate(algo: Any, ts: Any, port: ConstrainedEnvironment, steps: int, star
 
 
 class JaxSolver:
-    """A warm-started rejax learner on the surrogate reward of the run's JAX port; evaluation on the unshaped port
-    from the suite's fixed evaluation starts.
+    """A warm-started rejax learner on the surrogate reward of the run's JAX port, through the exact safety layer where
+    the run has one; evaluation on the unshaped port (through the same layer) from the suite's fixed evaluation starts.
 
     Iteration k trains until (k+1) * steps_per_iter training steps in all, in chunks that end where an in-learner
     rule moves (every `update_every` steps of the iteration) and where a learning-curve row is due (every
@@ -506,11 +549,12 @@ class JaxSolver:
     run repeats the uninterrupted one exactly.
     """
 
-    def __init__(self, ctx: RunContext, env: gym.Env, safety_layer: Any) -> None:
+    def __init__(self, ctx: RunContext, env: gym.Env, safety_layer: bool | SafetySettings) -> None:
         spec = ctx.spec
-        if safety_layer:
-            raise ValueError(f"learner `{spec.learner}` trains on the env's JAX port, which has no safety layer; use an "
-                             f"SB3 or sbx: learner with the `safety-layer` algorithm")
+        settings = as_settings(safety_layer)
+        if settings is not None:
+            check_safety(settings, spec.learner, spec.env_id, jax_env(spec.env_id, **spec.env_kwargs)[0])
+            SafetyLayer.check(settings, spec, env)
         if spec.budget.steps_per_iter < 1:
             raise ValueError(f"budget.steps_per_iter = 0: learner `{spec.learner}` would train nothing in any outer "
                              f"iteration; set budget.steps_per_iter (env steps per iteration)")
@@ -521,8 +565,8 @@ class JaxSolver:
         if cls is not SuitePPO:  # the buffer sized to the run (rejax's SAC slows ~3x with its 131,072 default here)
             config.setdefault("buffer_size", min(131_072, spec.budget.iterations * spec.budget.steps_per_iter))
         self.ctx, self.spec = ctx, spec
-        self.algo, self.port, structure = _algorithm(spec.env_id, json_key(dict(spec.env_kwargs)), spec.learner,
-                                                     json_key(config))
+        self.algo, self.port, self.safety, structure = _algorithm(spec.env_id, json_key(dict(spec.env_kwargs)),
+                                                                  spec.learner, json_key(config), settings)
         self.m = int(self.port.n_constraints)
         self.granularity = self.algo.num_envs * (self.algo.num_steps if cls is SuitePPO else
                                                  self.algo.policy_delay if issubclass(cls, SuiteTD3) else 1)
@@ -534,7 +578,7 @@ class JaxSolver:
         self.eval_keys = jax.random.split(jax.random.PRNGKey(0), spec.budget.eval_episodes)
         self.eval_steps = int(self.algo.env_params.inner.max_steps_in_episode)
         self.gamma = float(self.algo.gamma)
-        self.env_steps, self.train_violation, self.train_violation_steps = 0, 0.0, 0
+        self.env_steps, self.train_violation, self.train_violation_steps, self.projected_steps = 0, 0.0, 0, 0
         self.violations = np.zeros(self.m)
         self.k, self.target_steps, self.iteration_start = 0, 0, 0
         self.rule: MultiplierRule = Multipliers(dual_update=False)
@@ -555,6 +599,11 @@ class JaxSolver:
     def train_violations(self) -> tuple[float, ...]:
         """The training violation of each constraint (empty for one constraint)."""
         return tuple(map(float, self.violations)) if self.m > 1 else ()
+
+    def diagnostics(self) -> dict[str, float]:
+        """`projected_steps`, the training steps so far whose action the safety layer changed, where a layer is
+        attached (as the SB3 solver's); nothing otherwise."""
+        return {"projected_steps": float(self.projected_steps)} if self.safety is not None else {}
 
     def train(self, rule: MultiplierRule, steps: int) -> MultiplierRule:
         """Learn until the step budget (k+1)*steps is reached; an in-learner rule moves every `update_every` steps of
@@ -589,6 +638,8 @@ class JaxSolver:
         self.train_violation += float(acc.violation.astype(np.float64).sum())
         self.train_violation_steps += int(acc.violation_steps.sum())
         self.violations += acc.violations.astype(np.float64).sum(axis=0)
+        if acc.projected is not None:
+            self.projected_steps += int(acc.projected.sum())
 
     def _set_weights(self, rule: MultiplierRule) -> None:
         """The rule's surrogate (`array_surrogate`) for the training steps from now on: the env's params (on-policy)
@@ -631,7 +682,7 @@ class JaxSolver:
             return self._cached[1]
         t0 = time.perf_counter()
         ret, viol, dviol, running, h, cost = jax.device_get(_evaluate(self.algo, self.ts, self.port, self.eval_steps,
-                                                                       self.starts, self.eval_keys))
+                                                                       self.starts, self.eval_keys, self.safety))
         ev = Evaluation.of(float(ret.astype(np.float64).mean()), viol.astype(np.float64).mean(axis=0),
                            dviol.astype(np.float64).mean(axis=0))
         self._cached = (self.env_steps, ev)
@@ -652,7 +703,7 @@ class JaxSolver:
         (path / "rejax_state.pkl").write_bytes(pickle.dumps(leaves))
         state = {"k": self.k, "target_steps": self.target_steps, "steps": self.env_steps,
                  "violation": self.train_violation, "violation_steps": self.train_violation_steps,
-                 "violations": self.violations.tolist()}
+                 "violations": self.violations.tolist(), "projected_steps": self.projected_steps}
         (path / "jax_solver.json").write_text(json.dumps(state))
 
     def load(self, path: Path) -> None:
@@ -667,10 +718,11 @@ class JaxSolver:
         self.k, self.target_steps, self.env_steps = state["k"], state["target_steps"], state["steps"]
         self.train_violation, self.train_violation_steps = state["violation"], state["violation_steps"]
         self.violations = np.asarray(state["violations"], dtype=float)
+        self.projected_steps = state.get("projected_steps", 0)
         self._cached = None
 
 
-def make_solver(ctx: RunContext, env: gym.Env, safety_layer: Any) -> JaxSolver:
+def make_solver(ctx: RunContext, env: gym.Env, safety_layer: bool | SafetySettings) -> JaxSolver:
     """The rejax solver for `ctx.spec.learner` (`rejax:PPO`, `rejax:SAC`, `rejax:TD3`, `rejax:DDPG`)."""
     return JaxSolver(ctx, env, safety_layer)
 

@@ -1,7 +1,8 @@
 """rejax (JAX) learners as inner solvers: found by name, trained on the surrogate with lam and rho traced (no compile
 per outer iteration), every training step accounted, bootstrapping at a time limit, in-learner rules, the replay
 buffer's surrogate at sampling, IPO's barrier as an array surrogate with t traced (a host-only shaping refused),
-repeatable and resumable runs."""
+the exact safety layer refused when learned, repeatable and resumable runs (a layer's count of changed actions
+included)."""
 
 from __future__ import annotations
 
@@ -48,10 +49,11 @@ BUDGET = Budget(iterations=3, steps_per_iter=160, eval_episodes=2, eval_every=80
 
 
 def _spec(learner: str, algo: str = "al-rl", params: dict | None = None, seed: int = 1, benchmark: str = "rejax",
-          kwargs: dict | None = None, budget: Budget = BUDGET) -> RunSpec:
+          kwargs: dict | None = None, budget: Budget = BUDGET, env_id: str = PENDULUM) -> RunSpec:
     params = {"rho0": 1.0, "c_rho": 1.5} if params is None and algo == "al-rl" else params or {}
-    return RunSpec(benchmark, algo, ALGORITHMS.resolve(algo, params), PENDULUM, seed, budget, learner=learner,
-                   learner_kwargs=KWARGS[learner] if kwargs is None else kwargs, env_kwargs={"max_episode_steps": 40})
+    env_kwargs = {"max_episode_steps": 40} if env_id == PENDULUM else {}
+    return RunSpec(benchmark, algo, ALGORITHMS.resolve(algo, params), env_id, seed, budget, learner=learner,
+                   learner_kwargs=KWARGS[learner] if kwargs is None else kwargs, env_kwargs=env_kwargs)
 
 
 def _solver(spec: RunSpec, tmp_path: Path) -> js.JaxSolver:
@@ -94,7 +96,7 @@ def test_rejax_names_find_the_jax_solver_and_bad_options_are_refused(tmp_path):
     with pytest.raises(ValueError, match="multiple of rejax:PPO's training iteration of 80 env steps"):
         _solver(_spec("rejax:PPO", budget=Budget(iterations=1, steps_per_iter=100, eval_episodes=1)), tmp_path)
     env = gym.make(PENDULUM)
-    with pytest.raises(ValueError, match="no safety layer"):
+    with pytest.raises(ValueError, match="cannot run the learned safety layer"):
         make_solver(RunContext(_spec("rejax:PPO"), tmp_path / "c"), env, True)
 
 
@@ -247,26 +249,34 @@ def test_an_in_learner_rule_moves_inside_the_iteration(tmp_path):
 
 
 IPO = {"t0": 1.0, "c_t": 2.0, "eps": 0.1}
-CASES = [("rejax:PPO", "al-rl", None), ("rejax:SAC", "lagrangian", {"lr": 0.5, "update_every": 80}),
-         ("rejax:TD3", "al-rl", None), ("rejax:DDPG", "al-rl", None), ("rejax:PPO", "ipo", IPO),
-         ("rejax:SAC", "ipo", IPO)]
+LINEAR, CAR = "icrl/LinearSystem-v0", "icrl/CarFollowing-v0"
+CASES = [("rejax:PPO", "al-rl", None, PENDULUM), ("rejax:SAC", "lagrangian", {"lr": 0.5, "update_every": 80}, PENDULUM),
+         ("rejax:TD3", "al-rl", None, PENDULUM), ("rejax:DDPG", "al-rl", None, PENDULUM),
+         ("rejax:PPO", "ipo", IPO, PENDULUM), ("rejax:SAC", "ipo", IPO, PENDULUM),
+         ("rejax:PPO", "safety-layer", {"model": "exact", "filter": "invariant"}, LINEAR),
+         ("rejax:SAC", "safety-layer", {"model": "exact", "filter": "cbf"}, CAR)]
 
 
-@pytest.mark.parametrize(("learner", "algo", "params"), CASES, ids=[f"{c[0][6:]}-{c[1]}" for c in CASES])
-def test_runs_repeat_exactly_and_a_stopped_run_resumes_to_the_same_records(tmp_path, learner, algo, params):
+@pytest.mark.parametrize(("learner", "algo", "params", "env_id"), CASES, ids=[f"{c[0][6:]}-{c[1]}" for c in CASES])
+def test_runs_repeat_exactly_and_a_stopped_run_resumes_to_the_same_records(tmp_path, learner, algo, params, env_id):
     store = ResultsStore(tmp_path)
-    whole, again, stopped = (_spec(learner, algo, params, benchmark=b) for b in ("whole", "again", "stopped"))
+    whole, again, stopped = (_spec(learner, algo, params, benchmark=b, env_id=env_id) for b in ("whole", "again", "stopped"))
     _run(store, whole)
     _run(store, again)
     assert len(_records(store, whole)) == 3 and _records(store, whole) == _records(store, again)
     assert store.run(whole).curve() == store.run(again).curve() and len(store.run(whole).curve()) == 6
-    assert _records(store, whole)[-1]["train_violation_steps"] > 0 and _records(store, whole)[-1]["env_steps"] == 480
+    last = _records(store, whole)[-1]
+    assert last["env_steps"] == 480
+    if algo == "safety-layer":  # its count of changed actions is checkpointed too
+        assert last["diagnostics"]["projected_steps"] > _records(store, whole)[0]["diagnostics"]["projected_steps"] > 0
+    else:
+        assert last["train_violation_steps"] > 0
     run = store.run(stopped)
     assert _run(store, stopped, should_stop=lambda: len(run.records()) == 2) == "interrupted"
     assert [r.k for r in run.records()] == [0, 1]
     assert _run(store, stopped) == "done"
     assert _records(store, stopped) == _records(store, whole) and run.curve() == store.run(whole).curve()
-    other = _spec(learner, algo, params, seed=2, benchmark="seed2")
+    other = _spec(learner, algo, params, seed=2, benchmark="seed2", env_id=env_id)
     _run(store, other)
     assert _records(store, other) != _records(store, whole)
 

@@ -25,6 +25,8 @@ class ConstrainedEnvironment(environment.Environment):
     """A gymnax environment whose info carries the constraint signal and the terminated/truncated split."""
 
     n_constraints: int = 1
+    safety_filters: tuple[str, ...] = ()
+    """The safety layer's filters (`SafetySettings.filter`) this port runs with its exact model (envs/jax/safety.py)."""
 
     @partial(jax.jit, static_argnames=("self",))
     def step(self, key: jax.Array, state: Any, action: Any, params: Any = None

@@ -11,6 +11,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 from gymnax.environments import environment, spaces
 
@@ -39,6 +40,10 @@ class CarFollowingParams(environment.EnvParams):
 
 class CarFollowing(ConstrainedEnvironment):
     """The car-following task; `constraints` (a subset of ("headway", "speed"), in that order) fixes m."""
+
+    safety_filters = ("one-step", "cbf")
+    """Not "invariant": its braking boundary is invariant in exact arithmetic only; full braking along it in float32
+    drifts 1e-8 outside, with the action at its bound (the CBF's decay keeps a margin instead)."""
 
     def __init__(self, constraints: tuple[str, ...] = CONSTRAINTS) -> None:
         super().__init__()
@@ -88,6 +93,58 @@ class CarFollowing(ConstrainedEnvironment):
     @property
     def num_actions(self) -> int:
         return 1
+
+    # ---- the exact models of the safety filters (envs/jax/safety.py; CarFollowingEnv's, in the port's arithmetic) ----
+    def next_constraint_model(self, state: CarFollowingState, params: CarFollowingParams) -> tuple[jax.Array, jax.Array]:
+        """(c, W) with h(s') = c + W a, one row per constraint (the headway's W is 0)."""
+        c, w = [], []
+        dtype = state.speed.dtype
+        if "headway" in self.constraints:
+            c.append(params.d_min - state.gap - (state.lead_speed - state.speed) * params.dt)
+            w.append(jnp.zeros((), dtype))
+        if "speed" in self.constraints:
+            c.append(state.speed - params.v_max)
+            w.append(jnp.asarray(params.dt, dtype))
+        return jnp.stack(c).astype(dtype), jnp.stack(w)[:, None]
+
+    def state_vector(self, state: CarFollowingState, params: CarFollowingParams) -> jax.Array:
+        """(d, v, v_L, t / horizon), the observation's coordinates."""
+        return jnp.stack([state.gap, state.speed, state.lead_speed, state.time / HORIZON]).astype(state.speed.dtype)
+
+    def next_state_model(self, state: CarFollowingState, params: CarFollowingParams) -> tuple[jax.Array, jax.Array]:
+        """(f, B) with x' = f + B a for x = `state_vector`."""
+        d, v, lead, tau = self.state_vector(state, params)
+        f = jnp.stack([d + (lead - v) * params.dt, v, lead, tau + 1.0 / HORIZON])
+        return f, jnp.asarray([[0.0], [params.dt], [0.0], [0.0]], f.dtype)
+
+    def invariant_rows(self, params: CarFollowingParams) -> int:
+        """The braking-distance rows `invariant_set` needs at any state an episode reaches from a start in
+        `START_RANGES` (the speed moves by accel_bound dt a step at most), with one to spare for rounding: a fixed bound
+        (host-side, from concrete params), the rows each state needs being masked."""
+        step = params.accel_bound * params.dt
+        fastest = START_RANGES["speed"][1] + step * params.max_steps_in_episode
+        top = max(fastest, params.v_max) + step - START_RANGES["lead_speed"][0]
+        return int(np.ceil(max(top, 0.0) / step)) + 3
+
+    def invariant_set(self, state: CarFollowingState, params: CarFollowingParams, rows: int
+                      ) -> list[tuple[jax.Array, jax.Array, jax.Array]]:
+        """CarFollowingEnv.invariant_set as barriers (G, g, mask): the braking-distance rows k = 0 .. `rows` - 1, those
+        past the state's own count (rows up to the closing speed the next state can reach) masked, and the speed
+        limit's row."""
+        dtype = state.speed.dtype
+        barriers = []
+        if "headway" in self.constraints:
+            step = params.accel_bound * params.dt
+            top = jnp.maximum(state.speed, params.v_max if "speed" in self.constraints else state.speed) + step - \
+                state.lead_speed
+            k = jnp.arange(rows, dtype=dtype)
+            g_mat = jnp.stack([-jnp.ones_like(k), k * params.dt, -k * params.dt, jnp.zeros_like(k)], axis=1)
+            needed = jnp.ceil(jnp.maximum(top, 0.0) / step) + 2
+            barriers.append((g_mat, -params.d_min + params.dt * step * k * (k - 1) / 2, k < needed))
+        if "speed" in self.constraints:
+            barriers.append((jnp.asarray([[0.0, 1.0, 0.0, 0.0]], dtype), jnp.asarray([params.v_max], dtype),
+                             jnp.ones(1, bool)))
+        return barriers
 
     def state_from_gymnasium(self, env: Any, time: int = 0) -> CarFollowingState:
         """The port's state of a Gymnasium env's unwrapped `CarFollowingEnv` at step `time`."""

@@ -33,6 +33,8 @@ class LinearSystemParams(environment.EnvParams):
 class LinearSystem(ConstrainedEnvironment):
     """Example 1; `n_constraints = 2` reports z'_1 and z'_2 apart instead of their maximum."""
 
+    safety_filters = ("one-step", "invariant", "cbf")
+
     def __init__(self, n_constraints: int = 1) -> None:
         super().__init__()
         if n_constraints not in (1, 2):
@@ -77,6 +79,30 @@ class LinearSystem(ConstrainedEnvironment):
     @property
     def num_actions(self) -> int:
         return 1
+
+    # ---- the exact models of the safety filters (envs/jax/safety.py; LinearSystemEnv's, in the port's arithmetic) ----
+    def next_constraint_model(self, state: LinearSystemState, params: LinearSystemParams) -> tuple[jax.Array, jax.Array]:
+        """(c, W) with z'_i = c_i + W_i a: one row per coordinate of z' (LinearSystemEnv.next_constraint_model)."""
+        return self.next_state_model(state, params)
+
+    def state_vector(self, state: LinearSystemState, params: LinearSystemParams) -> jax.Array:
+        return state.z
+
+    def next_state_model(self, state: LinearSystemState, params: LinearSystemParams) -> tuple[jax.Array, jax.Array]:
+        """(f, B) with z' = f + B a."""
+        z = state.z
+        return jnp.asarray(self._A, z.dtype) @ z, jnp.asarray(self._b, z.dtype)[:, None]
+
+    def invariant_rows(self, params: LinearSystemParams) -> int:
+        """The rows of `invariant_set` (fixed)."""
+        return 4
+
+    def invariant_set(self, state: LinearSystemState, params: LinearSystemParams, rows: int
+                      ) -> list[tuple[jax.Array, jax.Array, jax.Array]]:
+        """C_b = {z_2 <= z_1 <= 0, z_1 >= -b, z_2 >= -2b} as one barrier (G, g, mask) (LinearSystemEnv.invariant_set)."""
+        dtype, b = state.z.dtype, params.action_bound
+        g_mat = jnp.asarray([[1.0, 0.0], [-1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]], dtype)
+        return [(g_mat, jnp.asarray([0.0, 0.0, b, 2.0 * b], dtype), jnp.ones(4, bool))]
 
     def state_from_gymnasium(self, env: Any, time: int = 0) -> LinearSystemState:
         """The port's state of a Gymnasium env's unwrapped `LQREnv` (its z) at step `time`."""
