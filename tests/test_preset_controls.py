@@ -1,5 +1,6 @@
 """The shipped presets run what issue 11 asks: every family on every continuous env (quick), and the lam0 controls."""
 
+from icrl_bench.suite.registry import ALGORITHMS
 from icrl_bench.suite.spec import load_preset
 
 FAMILIES = {"lagrangian", "al-rl", "reward-shaping", "unconstrained", "safety-layer", "pid-lagrangian"}
@@ -25,12 +26,12 @@ def _lam0_controls(exp: dict) -> tuple[list[float], list[float]]:
 
 
 def test_pendulum_runs_the_lam0_matched_lagrangian_for_each_rho0_and_the_per_rollout_lagrangians_on_depth():
-    # the 0/1-indicator block and the safety layer are cut (rejax:PPO at 30 seeds; the JAX solver has no safety layer)
+    # the 0/1-indicator block and the safety layer are cut (rejax:PPO at 30 seeds; no JAX safety layer for the pendulum)
     (exp,) = load_preset("pendulum").experiments
     assert dict(exp.get("env_kwargs", {})) == {"cost": "depth"}
     expected, found = _lam0_controls(exp)
     assert expected == found and len(found) >= 1
-    assert {a["name"] for a in exp["algo"]} == FAMILIES - {"safety-layer"}
+    assert {a["name"] for a in exp["algo"]} == FAMILIES - {"safety-layer"} | {"ipo"}
     per_rollout = [a for a in exp["algo"] if {"update_every"} & set(a.get("params", {}))]
     assert sorted(a["name"] for a in per_rollout) == ["lagrangian", "pid-lagrangian"]
 
@@ -41,3 +42,15 @@ def test_linear_runs_the_per_rollout_lagrangians_beside_the_claims_configuration
                                                        "reward-shaping"]  # unconstrained and safety layer cut (45 min)
     per_rollout = [a for a in exp["algo"] if a["name"] == "lagrangian" and "update_every" in a.get("params", {})]
     assert [a["params"]["update_every"] for a in per_rollout] == [1000]
+
+
+def test_car_following_runs_the_cbf_filter_beside_the_one_step_layer_on_the_same_seeds():
+    runs = load_preset("car-following").expand(resolve=ALGORITHMS.resolve)
+    layers: dict[str, set[int]] = {}
+    for r in runs:
+        if r.algo == "safety-layer":
+            layers.setdefault(r.params.get("filter", ALGORITHMS.defaults_of("safety-layer")["filter"]), set()).add(r.seed)
+    reference = {r.seed for r in runs if r.algo == "lagrangian" and r.params.get("update_every", 0) == 0}
+    assert set(layers) == {"one-step", "cbf"} and layers["one-step"] == layers["cbf"] == reference and len(reference) == 30
+    assert {r.params["model"] for r in runs if r.algo == "safety-layer"} == {"exact"}
+    assert {r.learner for r in runs} == {"rejax:PPO"}  # one learner: the layers are compared with the rest alike

@@ -254,7 +254,7 @@ def test_the_presets_set_the_layer_settings_on_the_safety_layer_only():
     assert {dict(r.params).get("pretrain_steps") for r in runs if r.algo == "safety-layer"} == {300}
     pendulum = [r for r in load_preset("paper").expand() if r.algo == "safety-layer" and "Pendulum" in r.env_id]
     assert pendulum and all(r.params["signal"] == "-obstacle_margin" for r in pendulum)
-    # the pendulum preset runs rejax:PPO, whose JAX solver has no safety layer
+    # the pendulum preset runs rejax:PPO, whose JAX solver has no safety layer for the pendulum (no exact model)
     assert not [r for r in load_preset("pendulum").expand() if r.algo == "safety-layer"]
 
 
