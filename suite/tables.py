@@ -55,11 +55,14 @@ def _labels(specs: list[RunSpec]) -> dict[str, str]:
     """config_id -> label, for the distinct configurations of one (benchmark, env)."""
     configs = {config_id(s): s for s in specs}
     learner_varies = len({s.learner for s in configs.values()}) > 1
-    budget_shown = [f for f in BUDGET_FIELDS if len({getattr(s.budget, f) for s in configs.values()}) > 1]
-    kwargs_shown = {f: _varying_keys(dict(getattr(s, f)) for s in configs.values()) for f in ("learner_kwargs", "env_kwargs")}
     labels = {}
     for cid, spec in configs.items():
-        same_algo = [s for s in configs.values() if s.algo == spec.algo]
+        # budget and options are shown where they vary among the runs of one learner: a second learner's own options
+        # (and the budget it was given) are said by `learner=`, not repeated in every label
+        peers = [s for s in configs.values() if s.learner == spec.learner]
+        budget_shown = [f for f in BUDGET_FIELDS if len({getattr(s.budget, f) for s in peers}) > 1]
+        kwargs_shown = {f: _varying_keys(dict(getattr(s, f)) for s in peers) for f in ("learner_kwargs", "env_kwargs")}
+        same_algo = [s for s in peers if s.algo == spec.algo]
         params_shown = _varying_keys(dict(s.params) for s in same_algo)
         parts = [format_param(k, spec.params[k]) for k in sorted(params_shown) if k in spec.params]
         parts += [f"learner={spec.learner}"] if learner_varies else []

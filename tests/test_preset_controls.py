@@ -37,9 +37,12 @@ def test_pendulum_runs_the_lam0_matched_lagrangian_for_each_rho0_and_the_per_rol
 
 
 def test_linear_runs_the_per_rollout_lagrangians_beside_the_claims_configurations():
-    (exp,) = load_preset("linear").experiments
+    exp, per_step = load_preset("linear").experiments
     assert sorted(a["name"] for a in exp["algo"]) == ["al-rl", "lagrangian", "lagrangian", "pid-lagrangian",
-                                                       "reward-shaping"]  # unconstrained and safety layer cut (45 min)
+                                                       "reward-shaping"]  # SB3 PPO: the claims' configurations
+    # on the JAX learner, the per-step baselines beside their controls, compared within that experiment
+    assert sorted(a["name"] for a in per_step["algo"]) == ["al-rl", "ipo", "lagrangian", "safety-layer", "unconstrained"]
+    assert per_step["algo"][-1]["grid"] == {"filter": ["one-step", "invariant"]} and per_step["learner"] == "rejax:PPO"
     per_rollout = [a for a in exp["algo"] if a["name"] == "lagrangian" and "update_every" in a.get("params", {})]
     assert [a["params"]["update_every"] for a in per_rollout] == [1000]
 

@@ -84,3 +84,13 @@ def test_flattened_spec_columns_are_nan_only_where_a_field_does_not_apply(tmp_pa
         assert by.at["reward-shaping", "env_kwargs.slip"] == 0.1 and math.isnan(by.at["al-rl", "env_kwargs.slip"])
         assert list(by.budget_iterations) == [2, 3] and "budget_steps_per_iter" in by and "budget_eval_episodes" in by
         assert by.at["al-rl", "config_id"] == config_id(al)
+
+
+def test_a_second_learner_s_own_options_and_budget_are_said_by_its_name_only(tmp_path):
+    store = ResultsStore(tmp_path)
+    ppo = [RunSpec(**{**BASE, "learner_kwargs": {"n_steps": 100}, "params": {"lr": lr}}, seed=0) for lr in (0.01, 0.1)]
+    jax = RunSpec(**{**BASE, "learner": "rejax:PPO", "learner_kwargs": {"num_envs": 10}, "budget": Budget(10, 100)}, seed=0)
+    for spec in (*ppo, jax):
+        _write(store, spec)
+    assert set(runs_frame(store).config) == {"lagrangian lr=0.01 learner=PPO", "lagrangian lr=0.1 learner=PPO",
+                                             "lagrangian learner=rejax:PPO"}
