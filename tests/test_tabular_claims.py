@@ -30,6 +30,7 @@ def test_lagrangian_duality_gap_goes_to_zero(store):
 def test_larger_rho0_converges_no_later_and_violates_no_more(store):
     runs = runs_frame(store)
     multiplier = runs[runs.algo.isin(["lagrangian", "al-rl"])]
+    multiplier = multiplier.assign(rho0=multiplier["params.rho0"].fillna(0.0))  # the Lagrangian as AL-RL at rho0 = 0
     assert not multiplier.censored.any()
     by_rho = multiplier.groupby("rho0")[["convergence_iteration", "cumulative_train_violation"]].mean().sort_index()
     assert list(by_rho.index) == [0.0, 0.05, 0.1, 0.2, 0.5, 1.0]
