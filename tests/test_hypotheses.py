@@ -31,8 +31,8 @@ data) on each case of tests/_claims_cases.py and on the tabular preset at 2 seed
 PAPER = load_preset("_paper-claims").hypotheses
 REPRODUCING = ("tabular", "tabular2", "linear", "pendulum", "car-following", "cheetah", "highway", "paper", "quick")
 PER_STEP = load_preset("_per-step-baselines").hypotheses
-RUNNING_PER_STEP = ("tabular", "tabular2", "quick")
-"""The presets that run IPO and state-wise multipliers beside AL-RL (quick through its include of tabular)."""
+RUNNING_PER_STEP = ("tabular", "tabular2", "quick", "linear", "pendulum", "car-following", "highway")
+"""The presets that run IPO or state-wise multipliers beside AL-RL (quick through its include of tabular)."""
 
 
 def _same_rows(got: pd.DataFrame, frozen: list[dict]) -> None:
