@@ -65,6 +65,19 @@ def _check_filters(preset: Preset, algos: Sequence[str] | None, envs: Sequence[s
                                 f"Its {kind}: {', '.join(present)}.")
 
 
+def _on_learners(preset: Preset, specs: list[RunSpec], learners: Sequence[str] | None) -> list[RunSpec]:
+    """The runs on the `--learner`s asked for; one the (filtered) preset does not use is a mistake, said with its
+    learners, as `--algo` and `--env` are."""
+    if not learners:
+        return specs
+    present = sorted({spec.learner for spec in specs})
+    for name in learners:
+        if name not in present:
+            raise SpecError(f"--learner `{name}` is not used by preset `{preset.name}` (after --algo / --env)."
+                            f"{did_you_mean(name, present)} Its learners: {', '.join(present) or 'none'}.")
+    return [spec for spec in specs if spec.learner in learners]
+
+
 def _unknown_envs(entries: Sequence[Entry], envs: Sequence[str] | None) -> tuple[list[str], set[str]]:
     """Each experiment's env id registered and its env_kwargs options the env takes, whatever its algorithms (an
     unknown algorithm must not hide a mistyped env): a message per distinct bad setting, and the settings' keys."""
@@ -101,10 +114,12 @@ IMPORT_HINT = "If it is defined in a module of yours, pass --import MODULE (or i
 
 
 def plan(preset: Preset, algos: Sequence[str] | None = None, envs: Sequence[str] | None = None,
-         seeds: int | None = None, unchecked: Sequence[Entry] = (), overrides: Sequence[str] = ()) -> Plan:
+         seeds: int | None = None, unchecked: Sequence[Entry] = (), overrides: Sequence[str] = (),
+         learners: Sequence[str] | None = None) -> Plan:
     """The preset's runs after every check (names, parameters, env and learner, each distinct setting built once);
     every mistake found is raised at once. `unchecked`: the experiments the preset file got wrong (a PresetError's),
-    whose env ids and algorithm names are checked too; `overrides`: the `--set`s applied, for the runs' origins."""
+    whose env ids and algorithm names are checked too; `overrides`: the `--set`s applied, for the runs' origins;
+    `learners`: only the runs on these inner learners (as `--algo` and `--env` keep only theirs)."""
     _check_filters(preset, algos, envs, unchecked)
     entries = _entries(preset, unchecked)
     problems, bad_envs = _unknown_envs(entries, envs)
@@ -121,6 +136,7 @@ def plan(preset: Preset, algos: Sequence[str] | None = None, envs: Sequence[str]
     except SpecError as exc:  # parameter mistakes, in every entry at once
         problems += str(exc).splitlines()
     specs, duplicates = _distinct(preset, [spec for spec, _, _ in located])
+    specs = _on_learners(preset, specs, learners)
     built, built_problems, broken = _build_algorithms(preset, specs)
     problems += built_problems
     left_out += broken.values()
@@ -136,7 +152,8 @@ def plan(preset: Preset, algos: Sequence[str] | None = None, envs: Sequence[str]
 
 
 def plan_preset(name_or_path: str, sets: Sequence[str] = (), algos: Sequence[str] | None = None,
-                envs: Sequence[str] | None = None, seeds: int | None = None) -> tuple[Preset, Plan]:
+                envs: Sequence[str] | None = None, seeds: int | None = None,
+                learners: Sequence[str] | None = None) -> tuple[Preset, Plan]:
     """What `icrl-bench run` / `plan` check: the preset loaded, its `--set` overrides applied, its runs planned; every
     mistake of the three said at once (the file's own, then the names and settings of the rest of it)."""
     mistakes: list[str] = []
@@ -147,7 +164,8 @@ def plan_preset(name_or_path: str, sets: Sequence[str] = (), algos: Sequence[str
         mistakes, preset, unchecked = str(exc).splitlines(), exc.partial, exc.unchecked
     try:
         preset = with_overrides(preset, sets)
-        planned = plan(preset, algos=algos, envs=envs, seeds=seeds, unchecked=unchecked, overrides=sets)
+        planned = plan(preset, algos=algos, envs=envs, seeds=seeds, unchecked=unchecked, overrides=sets,
+                       learners=learners)
     except SpecError as exc:
         mistakes += str(exc).splitlines()
     if mistakes:

@@ -110,7 +110,8 @@ def _nothing_to_run(preset: Preset, args: argparse.Namespace, planned: Plan) -> 
     """Why `run` has nothing to run: its algorithms were left out, the filters match no run, or the preset names none."""
     if planned.left_out:
         return f"nothing to run: every run of preset `{preset.name}` needs an algorithm left out (the warnings above)"
-    filters = [f"{flag} {' '.join(names)}" for flag, names in (("--algo", args.algo), ("--env", args.env)) if names]
+    filters = [f"{flag} {' '.join(names)}" for flag, names in (("--algo", args.algo), ("--env", args.env),
+                                                              ("--learner", args.learner)) if names]
     if filters:
         return (f"nothing to run: no run of preset `{preset.name}` matches {' and '.join(filters)} "
                 f"(`icrl-bench plan {args.preset}` lists its runs)")
@@ -182,7 +183,8 @@ def _planned(args: argparse.Namespace) -> tuple[Preset, Plan]:
     """The preset of `run` / `plan` with its --set overrides, checked and expanded; its warnings said."""
     from icrl_bench.suite.checks import plan_preset
 
-    preset, planned = plan_preset(args.preset, args.set, algos=args.algo, envs=args.env, seeds=args.seeds)
+    preset, planned = plan_preset(args.preset, args.set, algos=args.algo, envs=args.env, seeds=args.seeds,
+                                   learners=args.learner)
     for message in planned.left_out + planned.duplicates:
         _warn(message)
     return preset, planned
@@ -320,6 +322,8 @@ def build_parser() -> argparse.ArgumentParser:
         command.add_argument("preset")
         command.add_argument("--algo", action="append", help="only this algorithm (repeatable)")
         command.add_argument("--env", action="append", help="only this env id (repeatable)")
+        command.add_argument("--learner", action="append",
+                             help="only the runs on this inner learner, e.g. rejax:PPO (repeatable)")
         command.add_argument("--seeds", type=_positive_int,
                              help="only the first N of the preset's seeds (at most as many as it has)")
         command.add_argument("--results", default="results", help="results store folder (default: results)")

@@ -200,6 +200,9 @@ def test_filters_that_leave_no_run_say_which(tmp_path, capsys):
     assert _one_error(capsys) == (f"nothing to run: no run of preset `two` matches --algo al-rl and --env icrl/Grid-v0 "
                                   f"(`icrl-bench plan {preset}` lists its runs)")
     assert not (tmp_path / "r").exists()
+    code = main(["run", str(preset), "--env", "icrl/Grid-v0", "--learner", "policy-iteration",
+                 "--results", str(tmp_path / "r")])
+    assert code == 0 and (tmp_path / "r" / "two").is_dir()
 
 
 def test_a_preset_that_names_no_runs_says_so(tmp_path, capsys):

@@ -109,6 +109,16 @@ def test_unknown_cli_filters(finished, capsys):
     assert "--algo `al_rl` is not in preset `tabular`. Did you mean `al-rl`? Its algorithms: al-rl, ipo, lagrangian," in err
     err = _refused(finished, ["run", "tabular", "--env", "icrl/Grid-v1"], capsys)
     assert "--env `icrl/Grid-v1` is not in preset `tabular`. Did you mean `icrl/Grid-v0`? Its envs: icrl/Grid-v0." in err
+    err = _refused(finished, ["run", "tabular", "--learner", "policy-iteratio"], capsys)
+    assert ("--learner `policy-iteratio` is not used by preset `tabular` (after --algo / --env). Did you mean "
+            "`policy-iteration`? Its learners: policy-iteration.") in err
+
+
+def test_the_learner_filter_keeps_only_that_learner_s_runs():
+    linear = load_preset("linear")
+    on_jax = plan(linear, learners=["rejax:PPO"]).specs
+    assert on_jax and {spec.learner for spec in on_jax} == {"rejax:PPO"}
+    assert len(on_jax) == sum(spec.learner == "rejax:PPO" for spec in plan(linear).specs)
 
 
 # parameters out of range or of the wrong type: which parameter, what value, what is allowed
