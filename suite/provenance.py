@@ -13,7 +13,7 @@ from typing import Any
 import icrl_bench
 
 LIBRARIES = ("numpy", "scipy", "gymnasium", "torch", "stable-baselines3", "sb3-contrib", "mujoco", "highway-env",
-             "pandas", "rliable", "seaborn")
+             "pandas", "rliable", "seaborn", "jax", "jaxlib", "flax", "optax", "rejax", "gymnax", "sbx-rl")
 
 
 def _git(*args: str) -> str | None:
@@ -46,8 +46,10 @@ def _cpu_model() -> str:
 def provenance() -> dict[str, Any]:
     """A snapshot taken once per process; `dirty` is True when tracked sources have uncommitted changes."""
     commit = _git("rev-parse", "HEAD")
-    # generated reports (reports/<name>/...) are output, not source: rewriting them does not make a checkout dirty
-    status = _git("status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)reports/*/**")
+    # generated reports (reports/<name>/...) and the committed store's runs (store/<name>/...) are output, not
+    # source: writing them does not make a checkout dirty
+    status = _git("status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)reports/*/**",
+                  ":(exclude)store/*/**")
     return {
         "icrl_bench": icrl_bench.__version__,
         "commit": commit,
