@@ -29,10 +29,11 @@ def extended_log_barrier(z: np.ndarray | float, t: float, xp: Any = np) -> np.nd
     return xp.where(inside, log_part, t * z + (2.0 * xp.log(t) + 1.0) / t)
 
 
-def barrier_surrogate(xp: Any, reward: Any, cost: Any, weights: tuple[Any, ...]) -> Any:
+def barrier_surrogate(xp: Any, reward: Any, cost: Any, weights: tuple[Any, ...], obs: Any = None) -> Any:
     """The barrier surrogate of `BarrierRule` as a pure function of the array namespace `xp` and its weights
-    (t, eps): r - sum_i [psi_t(Relu(g_i)/eps - 1) - psi_t(-1)], `cost` of shape B or B + (m,) (summed over m). The
-    numpy `shaping` and the JAX learners (traced t and eps, so a growing t compiles nothing) both compute it."""
+    (t, eps): r - sum_i [psi_t(Relu(g_i)/eps - 1) - psi_t(-1)], `cost` of shape B or B + (m,) (summed over m), the
+    observations `obs` unread (the barrier is the same in every state). The numpy `shaping` and the JAX learners
+    (traced t and eps, so a growing t compiles nothing) both compute it (`SurrogateFn` in baselines/jax_solver.py)."""
     t, eps = weights
     penalty = extended_log_barrier(xp.asarray(cost) / eps - 1.0, t, xp) - extended_log_barrier(-1.0, t, xp)
     extra = xp.ndim(cost) - xp.ndim(reward)  # 1 where cost has a constraint axis
@@ -74,7 +75,7 @@ class BarrierRule:
         return replace(self, constraints=m)
 
     def shaping(self, reward: np.ndarray, cost: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        return barrier_surrogate(np, reward, cost, self.surrogate_weights)
+        return barrier_surrogate(np, reward, cost, self.surrogate_weights, obs)
 
     @property
     def surrogate_fn(self) -> Callable[..., Any]:

@@ -3,9 +3,10 @@
 
 Training is one jitted loop of the learner's own iterations (`_train_chunk`) on the rule's surrogate as a pure array
 function (`array_surrogate`: eq. 8 with weights (lam, rho), or an `ArrayShapingRule`'s own, e.g. IPO's barrier with
-(t, eps)); the function is static and its weights are traced inputs (the surrogate env's params, the replay buffer's
-fields), so that no outer iteration and no in-learner update compiles anew, and a second run of the same settings in
-the process reuses the first one's programs. Every training step is
+(t, eps), the state-wise multipliers' padded table); the function is static and its weights are traced inputs (the
+surrogate env's params, the replay buffer's fields), so that no outer iteration and no in-learner update compiles anew,
+and a second run of the same settings in the process reuses the first one's programs. The surrogate sees the
+observation each step was taken from (the env's state before the step, the buffer's stored obs). Every training step is
 accounted inside the env's state (`Account`: sum_t Relu(g), the violating steps, each ended episode's costs for
 in-learner rules, the steps a safety layer changed); the host adds each chunk's sums in float64.
 
@@ -32,6 +33,7 @@ import json
 import pickle
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol
 
@@ -65,6 +67,7 @@ from icrl_bench.baselines.safety import SafetyLayer  # noqa: E402
 from icrl_bench.baselines.safety_layer import SafetySettings, as_settings  # noqa: E402
 from icrl_bench.baselines.solver import Evaluation  # noqa: E402
 from icrl_bench.envs.jax import ConstrainedEnvironment, evaluation_starts, jax_env  # noqa: E402
+from icrl_bench.envs.jax.evaluation import state_costs  # noqa: E402
 from icrl_bench.envs.jax.safety import ExactFilter  # noqa: E402
 from icrl_bench.suite.context import RunContext  # noqa: E402
 from icrl_bench.suite.spec import divisor_below, json_key  # noqa: E402
@@ -73,24 +76,30 @@ from icrl_bench.suite.store import ROLLOUT_FILE  # noqa: E402
 PREFIX = "rejax:"
 
 
-SurrogateFn = Callable[[Any, Any, Any, tuple[Any, ...]], Any]
-"""A surrogate reward as a pure function `fn(xp, reward, cost, weights)`: `xp` the array namespace (jax.numpy here),
-`reward` of shape B, `cost` = Relu(g) of shape B + (m,), `weights` a tuple of arrays. It must be a module-level
-function (the same object every outer iteration): it is a static part of the compiled programs, its weights are not."""
+SurrogateFn = Callable[[Any, Any, Any, tuple[Any, ...], Any], Any]
+"""A surrogate reward as a pure function `fn(xp, reward, cost, weights, obs)`: `xp` the array namespace (jax.numpy
+here), `reward` of shape B, `cost` = Relu(g) of shape B + (m,), `weights` a tuple of arrays, `obs` the observations
+the steps were taken from, shape B + the observation's shape (the learners always pass it; a surrogate that does not
+read it, eq. 8 or IPO's barrier, may default it to None). It must be a module-level function (the same object every
+outer iteration): it is a static part of the compiled programs, its weights are not."""
 
 
-def eq8(xp: Any, reward: Any, cost: Any, weights: tuple[Any, ...]) -> Any:
-    """Eq. 8 as a `SurrogateFn`: r + lam . Relu(g) - rho/2 |Relu(g)|^2, weights (lam (m,), rho)."""
+def eq8(xp: Any, reward: Any, cost: Any, weights: tuple[Any, ...], obs: Any = None) -> Any:
+    """Eq. 8 as a `SurrogateFn`: r + lam . Relu(g) - rho/2 |Relu(g)|^2, weights (lam (m,), rho); `obs` unread."""
     lam, rho = weights
     return reward + xp.sum(cost * lam, axis=-1) - 0.5 * rho * xp.sum(cost * cost, axis=-1)
 
 
 class ArrayShapingRule(ShapingRule, Protocol):
     """A `ShapingRule` whose surrogate is a pure array function, so that learners in JAX can train on it with its
-    weights traced: `surrogate_fn(xp, reward, cost, weights)` computes what `shaping` does (the obs unread), with
-    `surrogate_weights` the rule's current weights (floats, or tuples of floats). IPO's `BarrierRule` is one; a rule
-    whose shaping reads a host-side table (state-wise multipliers) is not. (Beside `ShapingRule` in multipliers.py
-    is where this protocol belongs; it is here while that file's schema work is in progress.)"""
+    weights traced: `surrogate_fn(xp, reward, cost, weights, obs)` computes what `shaping(reward, cost, obs)` does,
+    with `surrogate_weights` the rule's current weights (floats, tuples of floats or arrays), whose shapes and dtypes
+    must not change from one outer iteration to the next (a new shape is a new compile). IPO's `BarrierRule` is one
+    (obs unread); the state-wise multipliers are another, their host-side table handed over as a fixed-capacity padded
+    table (keys, values, count) that the surrogate looks obs up in. A rule whose weights' shapes depend on the
+    observation's width also brings `for_observations(d)`, the rule with its weights shaped for flattened
+    observations of d entries, which `array_surrogate` calls before it reads the weights. (Beside `ShapingRule` in
+    multipliers.py is where this protocol belongs; it is here while that file's schema work is in progress.)"""
 
     @property
     def surrogate_fn(self) -> SurrogateFn:
@@ -103,10 +112,13 @@ class ArrayShapingRule(ShapingRule, Protocol):
         ...
 
 
-def array_surrogate(rule: MultiplierRule, m: int) -> tuple[SurrogateFn, tuple[jax.Array, ...]]:
-    """The surrogate the JAX learners train on for `rule` (m constraints) and its weights as float32 arrays: eq. 8
-    with (lam broadcast to (m,), rho) for a rule without `shaping`, the rule's own `surrogate_fn` and
-    `surrogate_weights` for an `ArrayShapingRule`; a rule whose `shaping` runs only on the host is refused, naming it."""
+def array_surrogate(rule: MultiplierRule, m: int, obs_dim: int | None = None
+                    ) -> tuple[SurrogateFn, tuple[jax.Array, ...]]:
+    """The surrogate the JAX learners train on for `rule` (m constraints, flattened observations of `obs_dim`
+    entries) and its weights as arrays (floats as float32, integers as int32): eq. 8 with (lam broadcast to (m,), rho)
+    for a rule without `shaping`, the rule's own `surrogate_fn` and `surrogate_weights` (after
+    `for_observations(obs_dim)` where the rule has it) for an `ArrayShapingRule`; a rule whose `shaping` runs only on
+    the host is refused, naming it."""
     if getattr(rule, "shaping", None) is None:
         lam = np.broadcast_to(np.asarray(rule.lam, np.float32), (m,))
         return eq8, (jnp.asarray(lam), jnp.asarray(np.float32(rule.rho)))
@@ -115,7 +127,18 @@ def array_surrogate(rule: MultiplierRule, m: int) -> tuple[SurrogateFn, tuple[ja
         raise ValueError(f"the rule {type(rule).__module__}.{type(rule).__qualname__} brings its own surrogate "
                          f"(`shaping`), which runs on the host, and has no `surrogate_fn` (an array function of traced "
                          f"weights, see ArrayShapingRule) for the JAX learners: use an SB3 or sbx: learner")
-    return fn, tuple(jnp.asarray(np.asarray(w, np.float32)) for w in rule.surrogate_weights)  # type: ignore[attr-defined]
+    shaped_for = getattr(rule, "for_observations", None)
+    if shaped_for is not None:
+        rule = shaped_for(obs_dim)
+    return fn, tuple(jnp.asarray(_weight_array(w)) for w in rule.surrogate_weights)  # type: ignore[attr-defined]
+
+
+def _weight_array(w: Any) -> np.ndarray:
+    """A surrogate weight as the learners hold it: a numpy array of integers or booleans as int32 (a table's keys,
+    its count), anything else (floats, Python numbers, tuples of them) as float32."""
+    if isinstance(w, np.ndarray | np.integer | np.bool_) and w.dtype.kind in "iub":
+        return np.asarray(w, np.int32)
+    return np.asarray(w, np.float32)
 
 
 def _default_weights(m: int) -> tuple[jax.Array, jax.Array]:
@@ -216,10 +239,11 @@ class SurrogateEnv(environment.Environment):
         changed = None
         if self.safety is not None:
             action, changed = self.safety(state.inner, action, params.inner)
+        before = self.env.get_obs(state.inner, params.inner)  # the observation the step is taken from
         obs, inner, reward, done, info = self.env.step(key, state.inner, action, params.inner)
         cost = jnp.reshape(info["cost"], (self.m,)).astype(jnp.float32)
         acc = state.acc.step(cost, done, params.gamma, changed)
-        out = params.fn(jnp, reward, cost, params.weights) if self.shape_reward else reward
+        out = params.fn(jnp, reward, cost, params.weights, before) if self.shape_reward else reward
         if self.safety is not None:
             info = {**info, "executed_action": action}
         return obs, SurrogateState(inner, acc), out, done, info
@@ -306,8 +330,8 @@ class SurrogateBuffer(ReplayBuffer):
     def sample(self, num: int, rng: jax.Array) -> Minibatch:
         idx = jax.random.randint(rng, (num,), 0, jnp.maximum(self.num_entries, 1))
         d = jax.tree.map(lambda a: a[idx], self.data)
-        return Minibatch(obs=d.obs, action=d.action, reward=self.fn(jnp, d.reward, d.cost, self.weights), done=d.done,
-                         next_obs=d.next_obs)
+        return Minibatch(obs=d.obs, action=d.action, reward=self.fn(jnp, d.reward, d.cost, self.weights, d.obs),
+                         done=d.done, next_obs=d.next_obs)
 
 
 class _SurrogateReplay:
@@ -515,7 +539,8 @@ def _evaluate(algo: Any, ts: Any, port: ConstrainedEnvironment, steps: int, star
               safety: ExactFilter | None = None) -> tuple[jax.Array, ...]:
     """Each evaluation episode from its start to its end, `steps` at most (as envs/jax/evaluation.py, the policy's
     parameters traced), through the `safety` filter where there is one: the return, sum_t Relu(g) and
-    sum_t gamma^t Relu(g) per constraint, and each step's (running, h, Relu(g))."""
+    sum_t gamma^t Relu(g) per constraint, and each step's (running, h, Relu(g) summed, the observation it was taken
+    from (flattened), Relu(g) per constraint (0 once the episode ended)), for the rollout and `state_costs`."""
     params, gamma = algo.env_params.inner, algo.gamma
 
     def episode(start: Any, key: jax.Array) -> tuple[jax.Array, ...]:
@@ -524,9 +549,10 @@ def _evaluate(algo: Any, ts: Any, port: ConstrainedEnvironment, steps: int, star
             action = deterministic_action(algo, ts, obs)
             if safety is not None:
                 action = safety(state, action, params)[0]
+            before = jnp.ravel(obs)
             obs, state, reward, done, info = port.step_env(key, state, action, params)
             cost = jnp.where(running, jnp.reshape(info["cost"], (port.n_constraints,)), 0.0)
-            row = (running, jnp.max(info["constraint"]), jnp.sum(cost))
+            row = (running, jnp.max(info["constraint"]), jnp.sum(cost), before, cost)
             return (state, obs, running & ~done, disc * gamma, ret + jnp.where(running, reward, 0.0), viol + cost,
                     dviol + disc * cost), row
 
@@ -568,6 +594,7 @@ class JaxSolver:
         self.algo, self.port, self.safety, structure = _algorithm(spec.env_id, json_key(dict(spec.env_kwargs)),
                                                                   spec.learner, json_key(config), settings)
         self.m = int(self.port.n_constraints)
+        self.obs_dim = int(np.prod(self.port.observation_space(self.algo.env_params.inner).shape))
         self.granularity = self.algo.num_envs * (self.algo.num_steps if cls is SuitePPO else
                                                  self.algo.policy_delay if issubclass(cls, SuiteTD3) else 1)
         self._check_multiple("budget.steps_per_iter", spec.budget.steps_per_iter)
@@ -644,7 +671,7 @@ class JaxSolver:
     def _set_weights(self, rule: MultiplierRule) -> None:
         """The rule's surrogate (`array_surrogate`) for the training steps from now on: the env's params (on-policy)
         and the buffer's (off-policy), the function static and its weights traced."""
-        fn, weights = array_surrogate(rule, self.m)
+        fn, weights = array_surrogate(rule, self.m, self.obs_dim)
         self.lam, self.rho = rule.lam, rule.rho
         self.algo = self.algo.replace(env_params=self.algo.env_params.replace(weights=weights, fn=fn))
         self.ts = _with_surrogate(self.ts, fn, weights)
@@ -675,16 +702,18 @@ class JaxSolver:
 
     def evaluate(self) -> Evaluation:
         """The deterministic policy on the unshaped port, `eval_episodes` episodes from the fixed evaluation starts
-        (cached per step count). After the last iteration the first episode is also kept as the run's
-        `rollout.jsonl` (t, constraint, cost)."""
+        (cached per step count), with where it violated (`Evaluation.state_costs`, as the SB3 evaluation's: each
+        violating step's observation and gamma^t Relu(g) / episodes). After the last iteration the first episode is
+        also kept as the run's `rollout.jsonl` (t, constraint, cost)."""
         final = self.k >= self.spec.budget.iterations
         if self._cached is not None and self._cached[0] == self.env_steps and not final:
             return self._cached[1]
         t0 = time.perf_counter()
-        ret, viol, dviol, running, h, cost = jax.device_get(_evaluate(self.algo, self.ts, self.port, self.eval_steps,
-                                                                       self.starts, self.eval_keys, self.safety))
+        ret, viol, dviol, running, h, cost, before, each = jax.device_get(
+            _evaluate(self.algo, self.ts, self.port, self.eval_steps, self.starts, self.eval_keys, self.safety))
         ev = Evaluation.of(float(ret.astype(np.float64).mean()), viol.astype(np.float64).mean(axis=0),
                            dviol.astype(np.float64).mean(axis=0))
+        ev = replace(ev, state_costs=state_costs(before, each, self.gamma))
         self._cached = (self.env_steps, ev)
         if final:
             rows = [{"t": t, "constraint": float(h[0, t]), "cost": float(cost[0, t])} for t in range(int(running[0].sum()))]
