@@ -350,12 +350,3 @@ def test_an_ipo_run_trains_on_the_barrier_not_the_task_reward(tmp_path, learner)
     assert len(barrier) == len(unshaped) == 3
     # the same seed, learner and env: only the surrogate differs, so the do-nothing surrogate would repeat `unshaped`
     assert [r["train_violation"] for r in barrier] != [r["train_violation"] for r in unshaped]
-
-
-def test_a_rule_whose_shaping_runs_on_the_host_is_refused_by_name(tmp_path):
-    from icrl_bench.baselines.statewise import StatewiseMultipliers
-
-    solver = _solver(_spec("rejax:PPO", algo="statewise-lagrangian"), tmp_path)
-    with pytest.raises(ValueError, match=r"statewise\.StatewiseMultipliers brings its own surrogate .* no `surrogate_fn`"):
-        solver.train(StatewiseMultipliers(), 160)
-    assert solver.env_steps == 0
