@@ -253,9 +253,14 @@ def _smoke_note(runs: pd.DataFrame) -> list[tuple[str, str]]:
                           f"claim is judged from it")]
 
 
-def _benchmark_notes(runs: pd.DataFrame) -> list[tuple[str, str]]:
-    """Lines under a benchmark's provenance: runs outside the preset, envs the aggregates leave out, failed runs."""
+def _benchmark_notes(runs: pd.DataFrame, selection: Selection | None = None) -> list[tuple[str, str]]:
+    """Lines under a benchmark's provenance: the preset's runs the store lacks, runs outside the preset, envs the
+    aggregates leave out, failed runs."""
     lines = []
+    if selection is not None and (absent := len(selection.run_ids - set(runs.run_id))):
+        lines.append(("not in the store", f"{absent} of the preset's {len(selection.run_ids)} runs (not run yet: "
+                                          f"icrl-bench plan {selection.benchmark} lists them); every row and verdict "
+                                          f"here is of the runs shown"))
     if "in_preset" in runs and not runs.in_preset.all():
         lines.append(("not in preset", f"{int((~runs.in_preset).sum())} runs the preset no longer names, shown with "
                                        f"--all-runs and labelled \"{STALE.strip()}\""))
@@ -347,7 +352,8 @@ def build_report(store: ResultsStore, out: Path, benchmark: str | None = None, a
         prov = benchmark_provenance(store, bench, only)  # the runs shown; the rest counted
         sections.append(BenchmarkSection(
             name=bench, anchor=_slug(f"benchmark-{bench}", taken),
-            provenance=provenance_lines(prov) + _benchmark_notes(runs[runs.benchmark == bench]), run_commits=prov["commits"],
+            provenance=provenance_lines(prov) + _benchmark_notes(runs[runs.benchmark == bench], selection),
+            run_commits=prov["commits"],
             envs=envs,
             families=Table(aggregate.FAMILY_COLUMNS, aggregate.family_rows(families[families.benchmark == bench]
                                                                         if len(families) else families)),

@@ -318,6 +318,8 @@ def test_a_preset_report_shows_only_its_current_configurations_unless_asked(tmp_
     write_run(s, stale, [False] * stale.budget.iterations)
     text = build_report(s, tmp_path / "a", benchmark="tabular")[0].read_text()
     assert "| al-rl" not in text and current[0].algo in text
+    n = len(load_preset("tabular").expand(resolve=ALGORITHMS.resolve))  # the preset's runs the store lacks are said
+    assert f"- **not in the store**: {n - 2} of the preset's {n} runs (not run yet: icrl-bench plan tabular" in text
     text = build_report(s, tmp_path / "b", benchmark="tabular", all_runs=True, imports=["my_algos"])[0].read_text()
     assert "| al-rl (not in preset) |" in text and "- **not in preset**: 1 runs" in text
     assert "icrl-bench --import my\\_algos report" in text and "--benchmark tabular --all-runs" in text
