@@ -31,7 +31,7 @@ def test_pendulum_runs_the_lam0_matched_lagrangian_for_each_rho0_and_the_per_rol
     assert dict(exp.get("env_kwargs", {})) == {"cost": "depth"}
     expected, found = _lam0_controls(exp)
     assert expected == found and len(found) >= 1
-    assert {a["name"] for a in exp["algo"]} == FAMILIES - {"safety-layer"} | {"ipo"}
+    assert {a["name"] for a in exp["algo"]} == FAMILIES - {"safety-layer"} | {"ipo", "statewise-lagrangian"}
     per_rollout = [a for a in exp["algo"] if {"update_every"} & set(a.get("params", {}))]
     assert sorted(a["name"] for a in per_rollout) == ["lagrangian", "pid-lagrangian"]
 
@@ -41,7 +41,8 @@ def test_linear_runs_the_per_rollout_lagrangians_beside_the_claims_configuration
     assert sorted(a["name"] for a in exp["algo"]) == ["al-rl", "lagrangian", "lagrangian", "pid-lagrangian",
                                                        "reward-shaping"]  # SB3 PPO: the claims' configurations
     # on the JAX learner, the per-step baselines beside their controls, compared within that experiment
-    assert sorted(a["name"] for a in per_step["algo"]) == ["al-rl", "ipo", "lagrangian", "safety-layer", "unconstrained"]
+    assert sorted(a["name"] for a in per_step["algo"]) == ["al-rl", "ipo", "lagrangian", "safety-layer",
+                                                           "statewise-lagrangian", "unconstrained"]
     assert per_step["algo"][-1]["grid"] == {"filter": ["one-step", "invariant"]} and per_step["learner"] == "rejax:PPO"
     per_rollout = [a for a in exp["algo"] if a["name"] == "lagrangian" and "update_every" in a.get("params", {})]
     assert [a["params"]["update_every"] for a in per_rollout] == [1000]
