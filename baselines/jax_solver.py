@@ -457,6 +457,9 @@ def learner_options(name: str, raw: dict[str, Any]) -> tuple[type, dict[str, Any
             hint = difflib.get_close_matches(option, valid, n=1)
             raise KeyError(f"learner `{name}` has no option `{option}` (in learner_kwargs)."
                            f"{f' Did you mean `{hint[0]}`?' if hint else ''} Valid: {', '.join(valid)}.")
+    if raw.get("normalize_rewards"):  # refused before a run, not a crash inside the training loop's first step
+        raise ValueError("learner_kwargs `normalize_rewards` = true does not run with rejax 0.1.3 (its reward statistics "
+                         "start as integers, and the training loop's carry then changes type): drop it")
     gamma = raw.get("gamma", 0.99)
     if isinstance(gamma, bool) or not isinstance(gamma, int | float) or not 0.0 <= gamma < 1.0:
         raise ValueError(f"learner_kwargs `gamma` = {gamma!r} is out of range: the discount must lie in [0, 1)")

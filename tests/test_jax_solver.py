@@ -350,3 +350,11 @@ def test_an_ipo_run_trains_on_the_barrier_not_the_task_reward(tmp_path, learner)
     assert len(barrier) == len(unshaped) == 3
     # the same seed, learner and env: only the surrogate differs, so the do-nothing surrogate would repeat `unshaped`
     assert [r["train_violation"] for r in barrier] != [r["train_violation"] for r in unshaped]
+
+
+def test_rejax_reward_normalisation_is_refused_before_a_run():
+    from icrl_bench.baselines.jax_solver import learner_options
+
+    with pytest.raises(ValueError, match=r"`normalize_rewards` = true does not run with rejax 0\.1\.3"):
+        learner_options("rejax:PPO", {"normalize_rewards": True})
+    assert learner_options("rejax:PPO", {"normalize_rewards": False})[1] == {"normalize_rewards": False}
