@@ -9,7 +9,6 @@ from __future__ import annotations
 import importlib.util
 import subprocess
 import sys
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -26,6 +25,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from flax import struct  # noqa: E402
 from gymnax.environments import environment, spaces  # noqa: E402
+from jax_run_helpers import records_of, run_of, solver_of  # noqa: E402
 from rejax import PPO  # noqa: E402
 
 from icrl_bench import envs  # noqa: E402, F401
@@ -35,7 +35,6 @@ from icrl_bench.baselines.multipliers import Multipliers, for_constraints, surro
 from icrl_bench.baselines.solver import make_solver, writes_learner_logs  # noqa: E402
 from icrl_bench.envs.jax import ConstrainedEnvironment  # noqa: E402
 from icrl_bench.suite.context import RunContext  # noqa: E402
-from icrl_bench.suite.execution import execute  # noqa: E402
 from icrl_bench.suite.registry import ALGORITHMS  # noqa: E402
 from icrl_bench.suite.spec import Budget, RunSpec  # noqa: E402
 from icrl_bench.suite.store import ResultsStore  # noqa: E402
@@ -54,24 +53,6 @@ def _spec(learner: str, algo: str = "al-rl", params: dict | None = None, seed: i
     env_kwargs = {"max_episode_steps": 40} if env_id == PENDULUM else {}
     return RunSpec(benchmark, algo, ALGORITHMS.resolve(algo, params), env_id, seed, budget, learner=learner,
                    learner_kwargs=KWARGS[learner] if kwargs is None else kwargs, env_kwargs=env_kwargs)
-
-
-def _solver(spec: RunSpec, tmp_path: Path) -> js.JaxSolver:
-    env = gym.make(spec.env_id, **spec.env_kwargs)
-    solver = make_solver(RunContext(spec, tmp_path / "checkpoint"), env)
-    env.close()
-    assert isinstance(solver, js.JaxSolver)
-    return solver
-
-
-def _records(store: ResultsStore, spec: RunSpec) -> list[dict[str, Any]]:
-    return [{k: v for k, v in r.to_dict().items() if k != "wall_s"} for r in store.run(spec).records()]
-
-
-def _run(store: ResultsStore, spec: RunSpec, **kwargs: Any) -> str:
-    status = execute(spec, store, **kwargs)
-    assert status in ("done", "interrupted"), store.run(spec).status().get("traceback")
-    return status
 
 
 def test_importing_the_baselines_imports_no_jax():
@@ -94,14 +75,14 @@ def test_rejax_names_find_the_jax_solver_and_bad_options_are_refused(tmp_path):
     with pytest.raises(ValueError, match="out of range"):
         js.learner_options("rejax:TD3", {"gamma": 1.0})
     with pytest.raises(ValueError, match="multiple of rejax:PPO's training iteration of 80 env steps"):
-        _solver(_spec("rejax:PPO", budget=Budget(iterations=1, steps_per_iter=100, eval_episodes=1)), tmp_path)
+        solver_of(_spec("rejax:PPO", budget=Budget(iterations=1, steps_per_iter=100, eval_episodes=1)), tmp_path)
     env = gym.make(PENDULUM)
     with pytest.raises(ValueError, match="cannot run the learned safety layer"):
         make_solver(RunContext(_spec("rejax:PPO"), tmp_path / "c"), env, True)
 
 
 def test_lam_and_rho_are_traced_so_outer_iterations_compile_nothing(tmp_path):
-    solver = _solver(_spec("rejax:PPO"), tmp_path)
+    solver = solver_of(_spec("rejax:PPO"), tmp_path)
     rule = Multipliers(lam=-0.5, rho=1.0, c_rho=2.0)
     rule = solver.train(rule, 160)
     solver.evaluate()
@@ -109,7 +90,7 @@ def test_lam_and_rho_are_traced_so_outer_iterations_compile_nothing(tmp_path):
     for lam in (-1.0, -3.0):
         rule = solver.train(Multipliers(lam=lam, rho=2.0 * rule.rho, c_rho=2.0), 160)
         solver.evaluate()
-    again = _solver(_spec("rejax:PPO", seed=7), tmp_path / "again")  # another run of the settings: the same programs
+    again = solver_of(_spec("rejax:PPO", seed=7), tmp_path / "again")  # another run of the settings: the same programs
     again.train(rule, 160)
     again.evaluate()
     assert (js._train_chunk._cache_size(), js._evaluate._cache_size()) == compiled
@@ -238,13 +219,13 @@ def test_off_policy_targets_bootstrap_at_the_time_limit(cls):
 def test_an_in_learner_rule_moves_inside_the_iteration(tmp_path):
     spec = _spec("rejax:PPO", algo="lagrangian", params={"lr": 0.5, "update_every": 80})
     store = ResultsStore(tmp_path)
-    _run(store, spec)
+    run_of(store, spec)
     curve = store.run(spec).curve()
     first = [row["lam"] for row in curve if row["k"] == 0]
     # 4 envs of 40-step episodes: none ends in the first window (no move), all 4 in the second (a dual step)
     assert len(first) == 2 and first[0] == 0.0 and first[1] < 0.0
     still = _spec("rejax:PPO", algo="lagrangian", params={"lr": 0.5}, benchmark="outer")
-    _run(store, still)
+    run_of(store, still)
     assert {row["lam"] for row in store.run(still).curve() if row["k"] == 0} == {0.0}
 
 
@@ -261,24 +242,24 @@ CASES = [("rejax:PPO", "al-rl", None, PENDULUM), ("rejax:SAC", "lagrangian", {"l
 def test_runs_repeat_exactly_and_a_stopped_run_resumes_to_the_same_records(tmp_path, learner, algo, params, env_id):
     store = ResultsStore(tmp_path)
     whole, again, stopped = (_spec(learner, algo, params, benchmark=b, env_id=env_id) for b in ("whole", "again", "stopped"))
-    _run(store, whole)
-    _run(store, again)
-    assert len(_records(store, whole)) == 3 and _records(store, whole) == _records(store, again)
+    run_of(store, whole)
+    run_of(store, again)
+    assert len(records_of(store, whole)) == 3 and records_of(store, whole) == records_of(store, again)
     assert store.run(whole).curve() == store.run(again).curve() and len(store.run(whole).curve()) == 6
-    last = _records(store, whole)[-1]
+    last = records_of(store, whole)[-1]
     assert last["env_steps"] == 480
     if algo == "safety-layer":  # its count of changed actions is checkpointed too
-        assert last["diagnostics"]["projected_steps"] > _records(store, whole)[0]["diagnostics"]["projected_steps"] > 0
+        assert last["diagnostics"]["projected_steps"] > records_of(store, whole)[0]["diagnostics"]["projected_steps"] > 0
     else:
         assert last["train_violation_steps"] > 0
     run = store.run(stopped)
-    assert _run(store, stopped, should_stop=lambda: len(run.records()) == 2) == "interrupted"
+    assert run_of(store, stopped, should_stop=lambda: len(run.records()) == 2) == "interrupted"
     assert [r.k for r in run.records()] == [0, 1]
-    assert _run(store, stopped) == "done"
-    assert _records(store, stopped) == _records(store, whole) and run.curve() == store.run(whole).curve()
+    assert run_of(store, stopped) == "done"
+    assert records_of(store, stopped) == records_of(store, whole) and run.curve() == store.run(whole).curve()
     other = _spec(learner, algo, params, seed=2, benchmark="seed2", env_id=env_id)
-    _run(store, other)
-    assert _records(store, other) != _records(store, whole)
+    run_of(store, other)
+    assert records_of(store, other) != records_of(store, whole)
 
 
 def test_the_listed_rejax_learners_are_the_ones_the_solver_builds():
@@ -322,7 +303,7 @@ def test_the_replay_buffer_samples_the_barrier_of_the_current_t():
 
 
 def test_a_growing_t_is_traced_so_ipo_iterations_compile_once(tmp_path):
-    solver = _solver(_spec("rejax:PPO", algo="ipo", params=IPO), tmp_path)
+    solver = solver_of(_spec("rejax:PPO", algo="ipo", params=IPO), tmp_path)
     before = js._train_chunk._cache_size()
     rule = solver.train(BarrierRule(t=1.0, c_t=2.0, eps=0.1), 160)
     solver.evaluate()
@@ -344,9 +325,9 @@ def test_a_growing_t_is_traced_so_ipo_iterations_compile_once(tmp_path):
 def test_an_ipo_run_trains_on_the_barrier_not_the_task_reward(tmp_path, learner):
     store = ResultsStore(tmp_path)
     ipo, plain = _spec(learner, algo="ipo", params=IPO), _spec(learner, algo="unconstrained")
-    _run(store, ipo)
-    _run(store, plain)
-    barrier, unshaped = _records(store, ipo), _records(store, plain)
+    run_of(store, ipo)
+    run_of(store, plain)
+    barrier, unshaped = records_of(store, ipo), records_of(store, plain)
     assert len(barrier) == len(unshaped) == 3
     # the same seed, learner and env: only the surrogate differs, so the do-nothing surrogate would repeat `unshaped`
     assert [r["train_violation"] for r in barrier] != [r["train_violation"] for r in unshaped]

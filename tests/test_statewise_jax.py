@@ -7,7 +7,6 @@ starts, the table grows there without a compile per outer iteration, and a stopp
 from __future__ import annotations
 
 import importlib.util
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -23,18 +22,17 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from gymnax.environments import spaces  # noqa: E402
+from jax_run_helpers import records_of, run_of, solver_of  # noqa: E402
 
 from icrl_bench import envs  # noqa: E402, F401
 from icrl_bench.baselines import jax_solver as js  # noqa: E402
 from icrl_bench.baselines import statewise  # noqa: E402
 from icrl_bench.baselines.evaluation import evaluate as gym_evaluate  # noqa: E402
 from icrl_bench.baselines.multipliers import for_constraints  # noqa: E402
-from icrl_bench.baselines.solver import Evaluation, make_solver  # noqa: E402
+from icrl_bench.baselines.solver import Evaluation  # noqa: E402
 from icrl_bench.baselines.statewise import StatewiseMultipliers  # noqa: E402
 from icrl_bench.envs.jax import evaluate as jax_evaluate  # noqa: E402
 from icrl_bench.envs.jax import evaluation_starts, jax_env  # noqa: E402
-from icrl_bench.suite.context import RunContext  # noqa: E402
-from icrl_bench.suite.execution import execute  # noqa: E402
 from icrl_bench.suite.registry import ALGORITHMS  # noqa: E402
 from icrl_bench.suite.spec import Budget, RunSpec  # noqa: E402
 from icrl_bench.suite.store import ResultsStore  # noqa: E402
@@ -140,14 +138,6 @@ def _spec(benchmark: str = "statewise", learner: str = "rejax:PPO", env_id: str 
                    learner_kwargs=KWARGS[learner])
 
 
-def _solver(spec: RunSpec, tmp_path: Path) -> js.JaxSolver:
-    env = gym.make(spec.env_id, **spec.env_kwargs)
-    solver = make_solver(RunContext(spec, tmp_path / "checkpoint"), env)
-    env.close()
-    assert isinstance(solver, js.JaxSolver)
-    return solver
-
-
 class _Policy:
     """A jitted JAX policy behind SB3's `predict` (what baselines/evaluation.py calls), one observation at a time."""
 
@@ -182,7 +172,7 @@ def test_the_ports_evaluation_gives_the_sb3_evaluations_state_costs():
 
 
 def test_the_solvers_evaluation_hands_the_table_the_sb3_state_costs_and_the_table_grows_without_compiles(tmp_path):
-    solver = _solver(_spec(), tmp_path)
+    solver = solver_of(_spec(), tmp_path)
     rule = for_constraints(StatewiseMultipliers(lr=0.5), 2)
     rule = solver.train(rule, 160)
     ev = solver.evaluate()
@@ -233,32 +223,22 @@ def test_the_training_env_shapes_each_step_by_the_cell_of_the_observation_it_was
     assert moved > 3 and sum(np.any(c > 0) for _, _, _, c in steps) > 10
 
 
-def _records(store: ResultsStore, spec: RunSpec) -> list[dict[str, Any]]:
-    return [{k: v for k, v in r.to_dict().items() if k != "wall_s"} for r in store.run(spec).records()]
-
-
-def _run(store: ResultsStore, spec: RunSpec, **kwargs: Any) -> str:
-    status = execute(spec, store, **kwargs)
-    assert status in ("done", "interrupted"), store.run(spec).status().get("traceback")
-    return status
-
-
 @pytest.mark.parametrize(("learner", "env_id"), [("rejax:PPO", CAR), ("rejax:SAC", LINEAR)], ids=["PPO-car", "SAC-linear"])
 def test_a_statewise_run_trains_on_its_table_and_a_stopped_run_resumes_to_the_same_records(tmp_path, learner, env_id):
     """On-policy (the training env's reward) and off-policy (the replay buffer's, its weights reset in checkpoints)."""
     store = ResultsStore(tmp_path)
     whole, stopped = _spec("whole", learner, env_id), _spec("stopped", learner, env_id)
-    _run(store, whole)
-    records = _records(store, whole)
+    run_of(store, whole)
+    records = records_of(store, whole)
     assert len(records) == 3 and records[0]["diagnostics"]["lam"] == 0.0
     assert records[-1]["diagnostics"]["lam"] < records[1]["diagnostics"]["lam"] < 0  # the table's most negative entry
     run = store.run(stopped)
-    assert _run(store, stopped, should_stop=lambda: len(run.records()) == 2) == "interrupted"
+    assert run_of(store, stopped, should_stop=lambda: len(run.records()) == 2) == "interrupted"
     assert [r.k for r in run.records()] == [0, 1]
-    assert _run(store, stopped) == "done"
-    assert _records(store, stopped) == records
+    assert run_of(store, stopped) == "done"
+    assert records_of(store, stopped) == records
     plain = _spec("plain", learner, env_id, algo="unconstrained")
-    _run(store, plain)  # the same seed, learner and env: from iteration 1 on only the table's surrogate differs
-    unshaped = _records(store, plain)
+    run_of(store, plain)  # the same seed, learner and env: from iteration 1 on only the table's surrogate differs
+    unshaped = records_of(store, plain)
     assert records[0]["train_violation"] == unshaped[0]["train_violation"]
     assert [r["train_violation"] for r in records[1:]] != [r["train_violation"] for r in unshaped[1:]]
