@@ -128,7 +128,8 @@ class StatewiseMultipliers:
                              f"whose table has no bound")
         keys, values = np.full((TABLE_CAPACITY, d), _PAD, np.int32), np.zeros((TABLE_CAPACITY, m), np.float32)
         if n:
-            cells = np.array([key for key, _ in sorted(self.table)], dtype=np.int64).reshape(n, -1)
+            ordered = sorted(self.table)
+            cells = np.array([key for key, _ in ordered], dtype=np.int64).reshape(n, -1)
             if cells.shape[1] != d:
                 raise ValueError(f"statewise-lagrangian: the table's cells have {cells.shape[1]} entries, the "
                                  f"observations {d}: the table was made on another env")
@@ -137,7 +138,7 @@ class StatewiseMultipliers:
                                  f"is beyond the JAX learners' int32 keys (+-{KEY_BOUND}): set a wider `cell`, or use "
                                  f"an SB3 or sbx: learner")
             keys[:n] = cells
-            values[:n] = np.array([np.reshape(v, m) for _, v in sorted(self.table)], dtype=np.float32)
+            values[:n] = np.array([np.reshape(v, m) for _, v in ordered], dtype=np.float32)
         return (float(self.cell), keys, values, np.int32(n))
 
     def shaping(self, reward: np.ndarray, cost: np.ndarray, obs: np.ndarray) -> np.ndarray:
