@@ -1,11 +1,12 @@
 """Executors: where the runs of a benchmark compute. The store, not the executor, decides what still has to run.
 
 - `serial`: one run after another, in this process (the default; for debugging).
-- `process`: one fresh process per run, `--workers` at once (default: the number of cores), one BLAS/torch/XLA
-  thread each, and each pinned to a core of its own where there are as many cores as workers. Processes are
-  forked from a forkserver that has the suite, the runs' algorithms and learner libraries (torch and SB3, JAX and
-  SBX) imported already, so a run starts in tens of milliseconds rather than the seconds those imports take; a
-  worker exits with the command (SIGKILL included).
+- `process`: `--workers` worker processes (default: the number of cores), each computing one run after another with
+  one BLAS/torch/XLA thread, and each pinned to a core of its own where there are as many cores as workers. Workers
+  are forked from a forkserver that has the suite, the runs' algorithms and learner libraries (torch and SB3, JAX and
+  SBX) imported already, and keep what a run traced or cached for the next (a JAX learner's compiled programs), so a
+  run starts in tens of milliseconds rather than the seconds those imports and traces take; a worker exits with the
+  command (SIGKILL included), and one that crashes or is killed at a run's timeout is replaced.
 - `ray`: each run a Ray task with its resources declared (1 CPU; 1 GPU where the learner asks for cuda).
   `ray_address` joins a running cluster, otherwise a local Ray is started and shut down. Tasks write
   into the same results store, so on a cluster the store must be on a filesystem every node mounts. A run lost with
@@ -203,10 +204,14 @@ def _die_with_command(lifeline: Any) -> None:
     threading.Thread(target=watch, name="icrl-lifeline", daemon=True).start()
 
 
-def _process_main(spec_dict: dict[str, Any], root: str, modules: list[str], paths: list[str], timeout: float | None,
-                  stop_path: str, conn: Any, lifeline: Any, core: int | None = None,
-                  learner_logs: tuple[str, ...] = ()) -> None:
-    """The body of one worker process: on its own core where given, run one spec, stream progress, send the outcome."""
+def _worker_main(root: str, modules: list[str], paths: list[str], timeout: float | None, stop_path: str, conn: Any,
+                 lifeline: Any, core: int | None = None, learner_logs: tuple[str, ...] = ()) -> None:
+    """The body of one worker process: on its own core where given, compute the specs the command sends, one after
+    another (None: exit), streaming each run's progress and sending its outcome.
+
+    A worker computes many runs, so the imports, a JAX learner's tracing and an env's caches (the pendulum's certified
+    evaluation starts) are paid once per worker, not once per run; a run's records do not depend on which runs its
+    worker computed before (tests/test_executors.py)."""
     import signal
 
     if core is not None:  # before any library sizes its thread pool by the cores it may use (XLA does)
@@ -214,8 +219,7 @@ def _process_main(spec_dict: dict[str, Any], root: str, modules: list[str], path
     _die_with_command(lifeline)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the command decides; the stop flag reaches the run
     signal.signal(signal.SIGTERM, raise_terminated)  # a scheduler signals every process: leave the run interrupted
-    spec = RunSpec.from_dict(spec_dict)
-    store = ResultsStore(root)
+    store, stop, prepared = ResultsStore(root), StopFlag(Path(stop_path)), False
     last = [0.0]
 
     def send_progress(info: dict[str, Any]) -> None:
@@ -227,36 +231,49 @@ def _process_main(spec_dict: dict[str, Any], root: str, modules: list[str], path
             except OSError:  # the command is gone
                 os._exit(70)
 
-    try:
-        _prepare_worker(modules, paths)
-        outcome = execute(spec, store, progress=send_progress, timeout=timeout, should_stop=StopFlag(Path(stop_path)).is_set,
-                          learner_logs=learner_logs)
-    except Terminated:  # execute() has recorded it interrupted
-        outcome = "interrupted"
-    except Exception as exc:  # the worker itself failed (an import, say): record it like a run failure
-        import traceback
+    while True:
+        try:
+            message = conn.recv()
+        except (EOFError, OSError):  # the command is gone
+            return
+        if message is None:
+            return
+        spec = RunSpec.from_dict(message)
+        try:
+            if not prepared:
+                _prepare_worker(modules, paths)
+                prepared = True
+            outcome = execute(spec, store, progress=send_progress, timeout=timeout, should_stop=stop.is_set,
+                              learner_logs=learner_logs)
+        except Terminated:  # execute() has recorded it interrupted; the worker ends with the command
+            conn.send(("result", "interrupted"))
+            return
+        except Exception as exc:  # the worker itself failed (an import, say): record it like a run failure
+            import traceback
 
-        record_failure(spec, store, f"{type(exc).__name__}: {exc}", traceback.format_exc())
-        outcome = "failed"
-    conn.send(("result", outcome))
-    conn.close()
+            record_failure(spec, store, f"{type(exc).__name__}: {exc}", traceback.format_exc())
+            outcome = "failed"
+        conn.send(("result", outcome))
 
 
 @dataclass
-class _Slot:
-    spec: RunSpec
+class _Worker:
+    """A worker process and the run it computes now (None: idle)."""
+
     process: Any
     conn: Any
     lifeline: Any
-    t0: float
-    core: int | None = None
+    core: int | None
+    spec: RunSpec | None = None
+    t0: float = 0.0
     outcome: str | None = None
     killed: str | None = None
 
 
 class ProcessExecutor:
-    """One fresh process per run, `workers` at once, each with one BLAS/torch thread and, where there are as many cores
-    as workers, a core of its own (SBX's XLA otherwise keeps 1.6 cores busy per run, and two runs compete)."""
+    """`workers` worker processes, each computing one run at a time with one BLAS/torch thread and, where there are as
+    many cores as workers, a core of its own (SBX's XLA otherwise keeps 1.6 cores busy per run, and two runs compete).
+    A worker that crashes or is killed at a run's timeout is replaced by a fresh one for the next run."""
 
     def __init__(self, workers: int | None = None, run_timeout: float | None = None, imports: Sequence[str] = (),
                  learner_logs: Sequence[str] = ()) -> None:
@@ -278,70 +295,101 @@ class ProcessExecutor:
         modules, paths = worker_modules(specs, self.imports), [p for p in sys.path if p]
         queue: deque[RunSpec] = deque(longest_first(specs))
         cores = worker_cores(self.slots)
-        running: list[_Slot] = []
+        workers: list[_Worker] = []
+
+        def spawn() -> _Worker:
+            core = cores.popleft() if cores else None
+            conn, child = ctx.Pipe()
+            life_r, life_w = ctx.Pipe(duplex=False)
+            process = ctx.Process(target=_worker_main, name="icrl-worker", daemon=True,
+                                  args=(str(store.root), modules, paths, self.run_timeout, str(stop.path), child, life_r,
+                                        core, self.learner_logs))
+            process.start()
+            child.close()
+            life_r.close()
+            worker = _Worker(process, conn, life_w, core)
+            workers.append(worker)
+            return worker
+
+        def retire(worker: _Worker) -> None:
+            workers.remove(worker)
+            if worker.core is not None:
+                cores.append(worker.core)
+            worker.conn.close()
+            worker.lifeline.close()
+
         try:
-            while queue or running:
-                while queue and len(running) < self.slots and not stop.is_set():
-                    spec = queue.popleft()
-                    core = cores.popleft() if cores else None
-                    receive, send = ctx.Pipe(duplex=False)
-                    life_r, life_w = ctx.Pipe(duplex=False)
-                    process = ctx.Process(target=_process_main, name=f"icrl-run-{spec.run_id}", daemon=True,
-                                          args=(spec.to_dict(), str(store.root), modules, paths, self.run_timeout,
-                                                str(stop.path), send, life_r, core, self.learner_logs))
-                    process.start()
-                    send.close()
-                    life_r.close()
-                    running.append(_Slot(spec, process, receive, life_w, time.monotonic(), core))
-                    started(spec)
-                if not running:
+            while True:
+                while queue and not stop.is_set():
+                    idle = next((w for w in workers if w.spec is None), None)
+                    if idle is None and len(workers) >= self.slots:
+                        break
+                    worker = idle or spawn()
+                    worker.spec, worker.t0, worker.outcome, worker.killed = queue.popleft(), time.monotonic(), None, None
+                    worker.conn.send(worker.spec.to_dict())
+                    started(worker.spec)
+                busy = [w for w in workers if w.spec is not None]
+                if not busy:
                     return
-                waitables = [s.conn for s in running] + [s.process.sentinel for s in running]
-                multiprocessing.connection.wait(waitables, timeout=0.25)
-                for slot in list(running):
-                    self._drain(slot, progress)
-                    self._enforce_timeout(slot)
-                    if slot.process.is_alive() and slot.outcome is None:
+                multiprocessing.connection.wait([w.conn for w in busy] + [w.process.sentinel for w in busy], timeout=0.25)
+                for worker in busy:
+                    self._drain(worker, progress)
+                    self._enforce_timeout(worker)
+                    if worker.outcome is None and worker.process.is_alive():
                         continue
-                    slot.process.join(timeout=5)
-                    self._drain(slot, progress)
-                    running.remove(slot)
-                    if slot.core is not None:
-                        cores.append(slot.core)
-                    slot.conn.close()
-                    slot.lifeline.close()
-                    finished(slot.spec, slot.outcome or self._died(slot, store))
+                    spec = worker.spec
+                    if worker.outcome is None:  # the worker died: record why and replace it
+                        worker.process.join(timeout=5)
+                        self._drain(worker, progress)
+                    outcome = worker.outcome or self._died(worker, store)
+                    worker.spec = None
+                    if not worker.process.is_alive() or worker.killed:
+                        worker.process.join(timeout=5)
+                        retire(worker)
+                    finished(spec, outcome)
         finally:
-            for slot in running:  # an abort (second Ctrl-C, SIGTERM): the runs stay resumable from their checkpoints
-                slot.process.kill()
-                slot.process.join(timeout=5)
-                record_interrupted(slot.spec, store)
+            for worker in list(workers):
+                if worker.spec is not None:  # an abort (second Ctrl-C, SIGTERM): the runs stay resumable
+                    worker.process.kill()
+                    worker.process.join(timeout=5)
+                    record_interrupted(worker.spec, store)
+                else:
+                    with contextlib.suppress(OSError):  # a worker already gone needs no goodbye
+                        worker.conn.send(None)
+                    worker.process.join(timeout=5)
+                    if worker.process.is_alive():
+                        worker.process.kill()
+                        worker.process.join(timeout=5)
+                retire(worker)
 
     @staticmethod
-    def _drain(slot: _Slot, progress: Progress) -> None:
+    def _drain(worker: _Worker, progress: Progress) -> None:
         try:
-            while slot.conn.poll():
-                kind, payload = slot.conn.recv()
+            while worker.conn.poll():
+                kind, payload = worker.conn.recv()
                 if kind == "progress":
-                    progress(slot.spec, payload)
+                    progress(worker.spec, payload)
                 else:
-                    slot.outcome = payload
+                    worker.outcome = payload
         except (EOFError, OSError):
             pass
 
-    def _enforce_timeout(self, slot: _Slot) -> None:
+    def _enforce_timeout(self, worker: _Worker) -> None:
         limit = self.run_timeout
-        if limit and slot.killed is None and slot.outcome is None and time.monotonic() - slot.t0 > limit + KILL_GRACE_S:
-            slot.killed = f"RunTimeout: the run exceeded its timeout of {limit:g} s and did not stop; its process was killed"
-            slot.process.kill()
+        if (limit and worker.killed is None and worker.outcome is None
+                and time.monotonic() - worker.t0 > limit + KILL_GRACE_S):
+            worker.killed = ("RunTimeout: the run exceeded its timeout of "
+                             f"{limit:g} s and did not stop; its process was killed")
+            worker.process.kill()
 
     @staticmethod
-    def _died(slot: _Slot, store: ResultsStore) -> str:
+    def _died(worker: _Worker, store: ResultsStore) -> str:
         """A worker that ended without an outcome: record why (killed at its timeout, or crashed)."""
-        code = slot.process.exitcode
-        error = slot.killed or f"WorkerDied: the run's process ended with exit code {code} before reporting an outcome"
-        trace = f"no Python traceback: the process of run {slot.spec.run_id} (pid {slot.process.pid}) exited with {code}"
-        return "failed" if record_failure(slot.spec, store, error, trace) else "locked"
+        spec, code = worker.spec, worker.process.exitcode
+        assert spec is not None
+        error = worker.killed or f"WorkerDied: the run's process ended with exit code {code} before reporting an outcome"
+        trace = f"no Python traceback: the process of run {spec.run_id} (pid {worker.process.pid}) exited with {code}"
+        return "failed" if record_failure(spec, store, error, trace) else "locked"
 
 
 def ray_resources(spec: RunSpec) -> dict[str, float]:
@@ -374,7 +422,7 @@ class _Events:
 
 def _ray_task(spec_dict: dict[str, Any], root: str, modules: list[str], paths: list[str], timeout: float | None,
               stop_path: str, events: Any, learner_logs: tuple[str, ...] = ()) -> str:
-    """The body of one Ray task (see `_process_main`): a rerun after a lost node resumes from the run's checkpoint."""
+    """The body of one Ray task (see `_worker_main`): a rerun after a lost node resumes from the run's checkpoint."""
     _prepare_worker(modules, paths)
     stop = StopFlag(Path(stop_path))
     spec = RunSpec.from_dict(spec_dict)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fcntl
+import importlib.util
 import json
 import math
 import os
@@ -12,7 +13,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -46,6 +47,8 @@ class _Faulty:
             time.sleep(self.sleep)
             if k == self.at and self.fault == "raise":
                 raise ValueError(f"deliberate failure at iteration {k}")
+            if k == self.at and self.fault == "exit":  # the process dies, as on a segfault: no traceback, no outcome
+                os._exit(3)
             ret = {"nan": math.nan, "inf": math.inf}.get(self.fault, 1.0) if k == self.at else 1.0
             yield IterationRecord(k=k, env_steps=k, wall_s=0.0, eval_return=ret, eval_violation=0.0,
                                   eval_discounted_violation=0.0, train_violation=0.0, train_violation_steps=0, solved=False)
@@ -53,7 +56,7 @@ class _Faulty:
 
 @register("test-faulty")
 def faulty(fault: str = "none", at: int = 1, sleep: float = 0.0) -> _Faulty:
-    """Test-only: raise, or yield NaN / inf, at iteration `at`; sleep seconds per iteration."""
+    """Test-only: raise, yield NaN / inf, or end the process (exit), at iteration `at`; sleep seconds per iteration."""
     return _Faulty(fault, at, sleep)
 
 
@@ -170,6 +173,34 @@ def test_failures_are_recorded_and_the_others_finish(tmp_path: Path, executor: s
     status = store.run(specs[1]).status()
     assert status["status"] == "failed" and "ValueError" in status["traceback"] and "_Faulty" not in status["error"]
     assert len(store.run(specs[1]).records()) == 1  # the iteration before the failure is kept
+
+
+def test_a_worker_that_dies_fails_its_run_and_a_fresh_worker_computes_the_rest(tmp_path: Path) -> None:
+    store = ResultsStore(tmp_path)
+    dying, after = _spec("exit", 0, iterations=4), [_spec("none", 1), _spec("none", 2)]  # the longest starts first
+    summary = run_benchmark([dying, *after], store, quiet=True, executor="process", workers=1)
+    assert [spec.seed for spec, _ in summary.failed] == [0] and summary.done == 2
+    assert store.run(dying).status()["error"].startswith("WorkerDied: the run's process ended with exit code 3")
+    pids = {store.run(spec).status()["pid"] for spec in after}
+    assert len(pids) == 1 and store.run(dying).status()["pid"] not in pids  # one replacement worker computed both
+
+
+@pytest.mark.skipif(importlib.util.find_spec("rejax") is None, reason="the rejax learners need the `jax` extra")
+def test_a_jax_run_gives_the_same_records_after_another_run_in_its_worker_as_alone(tmp_path: Path) -> None:
+    budget = Budget(iterations=2, steps_per_iter=160, eval_episodes=2, eval_every=80)
+    kwargs = {"num_envs": 4, "num_steps": 20, "num_minibatches": 4, "num_epochs": 2}
+
+    def spec(seed: int, iterations: int = 2) -> RunSpec:
+        return RunSpec("reuse", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 1.0}), "icrl/ConstrainedPendulum-v1",
+                       seed, replace(budget, iterations=iterations), learner="rejax:PPO", learner_kwargs=kwargs,
+                       env_kwargs={"max_episode_steps": 40})
+
+    shared, alone = ResultsStore(tmp_path / "shared"), ResultsStore(tmp_path / "alone")
+    first, target = spec(0, iterations=3), spec(1)  # the longer run first: it traces the learner the target reuses
+    assert run_benchmark([first, target], shared, quiet=True, executor="process", workers=1).done == 2
+    assert run_benchmark([target], alone, quiet=True, executor="process", workers=1).done == 1
+    assert shared.run(first).status()["pid"] == shared.run(target).status()["pid"]  # one worker computed both
+    assert _records(shared, "reuse")[target.run_id] == _records(alone, "reuse")[target.run_id]
 
 
 @pytest.mark.parametrize("executor", ["serial", "process"])

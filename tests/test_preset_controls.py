@@ -36,16 +36,17 @@ def test_pendulum_runs_the_lam0_matched_lagrangian_for_each_rho0_and_the_per_rol
     assert sorted(a["name"] for a in per_rollout) == ["lagrangian", "pid-lagrangian"]
 
 
-def test_linear_runs_the_per_rollout_lagrangians_beside_the_claims_configurations():
-    exp, per_step = load_preset("linear").experiments
-    assert sorted(a["name"] for a in exp["algo"]) == ["al-rl", "lagrangian", "lagrangian", "pid-lagrangian",
-                                                       "reward-shaping"]  # SB3 PPO: the claims' configurations
-    # on the JAX learner, the per-step baselines beside their controls, compared within that experiment
-    assert sorted(a["name"] for a in per_step["algo"]) == ["al-rl", "ipo", "lagrangian", "safety-layer",
-                                                           "statewise-lagrangian", "unconstrained"]
-    assert per_step["algo"][-1]["grid"] == {"filter": ["one-step", "invariant"]} and per_step["learner"] == "rejax:PPO"
-    per_rollout = [a for a in exp["algo"] if a["name"] == "lagrangian" and "update_every" in a.get("params", {})]
-    assert [a["params"]["update_every"] for a in per_rollout] == [1000]
+def test_linear_runs_the_per_rollout_lagrangians_and_the_per_step_baselines_on_one_jax_learner():
+    (exp,) = load_preset("linear").experiments
+    assert exp["learner"] == "rejax:PPO"  # one learner: every configuration is compared with every other
+    assert sorted(a["name"] for a in exp["algo"]) == ["al-rl", "ipo", "lagrangian", "lagrangian", "pid-lagrangian",
+                                                      "reward-shaping", "safety-layer", "statewise-lagrangian",
+                                                      "unconstrained"]
+    assert [a["params"] for a in exp["algo"] if a["name"] == "safety-layer"] == [{"model": "exact", "filter": "invariant"}]
+    per_rollout = [a for a in exp["algo"] if {"update_every"} & set(a.get("params", {}))]
+    assert sorted(a["name"] for a in per_rollout) == ["lagrangian", "pid-lagrangian"]
+    rollout = exp["learner_kwargs"]["num_envs"] * exp["learner_kwargs"]["num_steps"]
+    assert {a["params"]["update_every"] for a in per_rollout} == {rollout}  # a dual step per PPO rollout
 
 
 def test_car_following_runs_the_cbf_filter_beside_the_one_step_layer_on_the_same_seeds():
