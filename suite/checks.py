@@ -249,7 +249,7 @@ def _check_solvers(preset: Preset, specs: list[RunSpec], built: dict[str, Any], 
     """Each distinct env setting made and stepped once (`check_env`), for every algorithm alike; then each algorithm's
     `check(spec)` (the Algorithm protocol's optional pre-flight, else the registry's default) once per setting.
     `bad_envs`: the env settings already found wrong (their runs are not checked further)."""
-    problems: list[str] = []
+    found: dict[str, list[str]] = {}  # each problem -> where in the preset it was found
     seen: set[str] = set()
     bad_envs = set(bad_envs)
 
@@ -261,8 +261,9 @@ def _check_solvers(preset: Preset, specs: list[RunSpec], built: dict[str, Any], 
         try:
             check(spec)
         except Exception as exc:  # whatever the env or the learner rejects, said before any training
+            said = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc  # a KeyError's str() is its repr
             ours = isinstance(exc, KeyError | TypeError | ValueError)
-            problems.append(f"{_where(preset, spec)}: {exc if ours else f'{type(exc).__name__}: {exc}'}")
+            found.setdefault(str(said) if ours else f"{type(exc).__name__}: {exc}", []).append(_where(preset, spec))
             return False
         return True
 
@@ -277,4 +278,5 @@ def _check_solvers(preset: Preset, specs: list[RunSpec], built: dict[str, Any], 
         if check is not None:
             run_key = json_key([spec.algo, spec.params, env_key, spec.learner, spec.learner_kwargs, spec.budget])
             ask(run_key, check, spec)
-    return problems
+    return [f"{wheres[0]}{f' and {len(wheres) - 1} more entries' if len(wheres) > 1 else ''}: {problem}"
+            for problem, wheres in found.items()]  # a learner option every algorithm of an experiment shares: once

@@ -332,8 +332,8 @@ def build_parser() -> argparse.ArgumentParser:
                              "value: --set budget.steps_per_iter=5000 --set learner_kwargs.learning_rate=1e-3), or "
                              "learner=NAME; checked like the preset; repeatable")
         command.add_argument("--executor", type=_executor,
-                             help="serial (in this process), process (one process per run) or ray (one Ray task per "
-                             "run); default: the preset's `executor` (serial where it names none)")
+                             help="serial (in this process), process (worker processes, one run at a time each) or "
+                             "ray (one Ray task per run); default: the preset's `executor` (serial where it names none)")
         command.add_argument("--workers", type=_positive_int, help="runs at once (process: default the number of cores; "
                              "ray: CPUs of the local Ray started when no --ray-address)")
     plan.set_defaults(func=_cmd_plan)
