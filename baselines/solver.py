@@ -132,6 +132,12 @@ def preload_modules(learners: Iterable[str]) -> list[str]:
     return modules
 
 
+def uses_jax(learner: str) -> bool:
+    """Whether a run with `learner` computes in JAX (the rejax solver, an `sbx:` learner): its worker needs XLA's
+    flags set before JAX is first imported."""
+    return "sbx" in preload_modules([learner]) or _solver_target(learner) in _PREFIXED.values()
+
+
 def writes_learner_logs(learner: str) -> bool:
     """Whether a run with `learner` can write `--learner-logs`: SB3's logger does; the suite's own solvers and the
     rejax ones have none."""

@@ -132,10 +132,12 @@ def forkserver_preload(specs: Sequence[RunSpec]) -> list[str]:
 
 
 def worker_environment(specs: Sequence[RunSpec]) -> dict[str, str]:
-    """The variables every worker starts with: one BLAS thread, and for SBX and rejax runs XLA's (see
+    """The variables every worker starts with: one BLAS thread, and for runs whose learner computes in JAX XLA's (see
     `jax_environment`)."""
+    from icrl_bench.baselines.solver import uses_jax
+
     env = {var: "1" for var in THREAD_VARS}
-    if any(s.learner.lower().startswith(("sbx:", "rejax:")) for s in specs):
+    if any(uses_jax(s.learner) for s in specs):
         from icrl_bench.baselines.learners import jax_environment
 
         full = dict(os.environ)
