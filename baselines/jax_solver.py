@@ -40,7 +40,7 @@ from typing import Any, NamedTuple, Protocol
 import gymnasium as gym
 import numpy as np
 
-from icrl_bench.baselines.learners import jax_environment
+from icrl_bench.baselines.learners import check_discount, jax_environment, unknown_option
 
 jax_environment()  # before JAX is first imported: the CPU flags that make runs repeat, the persistent cache
 
@@ -454,15 +454,11 @@ def learner_options(name: str, raw: dict[str, Any]) -> tuple[type, dict[str, Any
             raise ValueError(f"learner_kwargs `{option}` is fixed by DDPG (one critic, no delay, no target noise): use "
                              f"`rejax:TD3` to change it")
         if option not in valid:
-            hint = difflib.get_close_matches(option, valid, n=1)
-            raise KeyError(f"learner `{name}` has no option `{option}` (in learner_kwargs)."
-                           f"{f' Did you mean `{hint[0]}`?' if hint else ''} Valid: {', '.join(valid)}.")
+            raise KeyError(unknown_option(name, option, valid))
     if raw.get("normalize_rewards"):  # refused before a run, not a crash inside the training loop's first step
         raise ValueError("learner_kwargs `normalize_rewards` = true does not run with rejax 0.1.3 (its reward statistics "
                          "start as integers, and the training loop's carry then changes type): drop it")
-    gamma = raw.get("gamma", 0.99)
-    if isinstance(gamma, bool) or not isinstance(gamma, int | float) or not 0.0 <= gamma < 1.0:
-        raise ValueError(f"learner_kwargs `gamma` = {gamma!r} is out of range: the discount must lie in [0, 1)")
+    check_discount(raw, 0.99)
     return cls, json.loads(json.dumps(raw))
 
 

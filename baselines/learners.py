@@ -12,7 +12,7 @@ import inspect
 import os
 import sys
 import warnings
-from collections.abc import Callable, Mapping, MutableMapping
+from collections.abc import Callable, Mapping, MutableMapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -162,6 +162,20 @@ def _takes(cls: type[BaseAlgorithm], action_space: gym.Space) -> bool:
 _SET_BY_SUITE = {"self", "env", "seed", "device", "verbose", "_init_setup_model"}
 
 
+def unknown_option(learner: str, option: str, valid: Sequence[str]) -> str:
+    """The message for a learner_kwargs key `learner` does not take: the closest valid one, and all of them."""
+    hint = difflib.get_close_matches(option, valid, n=1)
+    return (f"learner `{learner}` has no option `{option}` (in learner_kwargs)."
+            f"{f' Did you mean `{hint[0]}`?' if hint else ''} Valid: {', '.join(valid)}.")
+
+
+def check_discount(kwargs: Mapping[str, Any], default: float) -> None:
+    """learner_kwargs `gamma` (else `default`) is a number in [0, 1)."""
+    gamma = kwargs.get("gamma", default)
+    if isinstance(gamma, bool) or not isinstance(gamma, int | float) or not 0.0 <= gamma < 1.0:
+        raise ValueError(f"learner_kwargs `gamma` = {gamma!r} is out of range: the discount must lie in [0, 1)")
+
+
 def _check_options(cls: type[BaseAlgorithm], kwargs: dict[str, Any]) -> None:
     """Every learner_kwargs key an SB3 argument of `cls` or a suite option; `gamma` in [0, 1)."""
     params = inspect.signature(cls.__init__).parameters
@@ -176,17 +190,13 @@ def _check_options(cls: type[BaseAlgorithm], kwargs: dict[str, Any]) -> None:
             raise ValueError(f"learner_kwargs `{key}` is set by the suite itself (seed = the run's, device = cpu, the env, "
                              f"verbose = 0); drop it")
         if key not in valid:
-            hint = difflib.get_close_matches(key, valid, n=1)
-            raise RegistryError(f"learner `{cls.__name__}` has no option `{key}` (in learner_kwargs)."
-                                f"{f' Did you mean `{hint[0]}`?' if hint else ''} Valid: {', '.join(valid)}.")
+            raise RegistryError(unknown_option(cls.__name__, key, valid))
     if "tensorboard_log" in kwargs:
         raise ValueError("learner_kwargs `tensorboard_log` would log every run into one folder and make logging part of "
                          "the run id: drop it and run with `icrl-bench run ... --learner-logs tensorboard` (each run "
                          "logs into its own folder in the store, with lambda, rho, the training violation and the "
                          "surrogate beside the learner's scalars)")
-    gamma = kwargs.get("gamma", 0.0)
-    if isinstance(gamma, bool) or not isinstance(gamma, int | float) or not 0.0 <= gamma < 1.0:
-        raise ValueError(f"learner_kwargs `gamma` = {gamma!r} is out of range: the discount must lie in [0, 1)")
+    check_discount(kwargs, 0.0)
 
 
 def learner_setup(name: str, raw: dict[str, Any], action_space: gym.Space) -> tuple[type[BaseAlgorithm], SuiteOptions, dict]:

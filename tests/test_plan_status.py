@@ -92,8 +92,8 @@ def test_set_overrides_budget_and_learner_options_as_new_runs_checked_like_the_p
     assert "--set `bugdet.x=1`: expected SECTION.KEY=VALUE with SECTION one of budget, learner_kwargs, env_kwargs " \
            "(or learner=NAME). Did you mean `budget`?" in capsys.readouterr().err
     assert main(["plan", "linear", "--set", "learner_kwargs.learnin_rate=1e-3", "--results", str(finished)]) == 2
-    err = capsys.readouterr().err  # one mistake, said once for the nine entries that share it, not as a repr
-    assert "and 8 more entries: learner `rejax:PPO` has no option `learnin_rate` (in learner_kwargs). Did you mean " \
+    err = capsys.readouterr().err  # one mistake, said once for the seven entries that share it, not as a repr
+    assert "and 6 more entries: learner `rejax:PPO` has no option `learnin_rate` (in learner_kwargs). Did you mean " \
            "`learning_rate`?" in err and err.count("learnin_rate") == 1
     assert main(["plan", str(tmp_path / "tiny.toml"), "--set", "budget.iteration=2", "--results", str(finished)]) == 2
     assert "budget: unknown key `iteration`. Did you mean `iterations`?" in capsys.readouterr().err

@@ -36,17 +36,15 @@ def test_pendulum_runs_the_lam0_matched_lagrangian_for_each_rho0_and_the_per_rol
     assert sorted(a["name"] for a in per_rollout) == ["lagrangian", "pid-lagrangian"]
 
 
-def test_linear_runs_the_per_rollout_lagrangians_and_the_per_step_baselines_on_one_jax_learner():
+def test_linear_runs_the_pid_lagrangian_per_rollout_and_the_per_step_baselines_on_one_jax_learner():
     (exp,) = load_preset("linear").experiments
     assert exp["learner"] == "rejax:PPO"  # one learner: every configuration is compared with every other
-    assert sorted(a["name"] for a in exp["algo"]) == ["al-rl", "ipo", "lagrangian", "lagrangian", "pid-lagrangian",
-                                                      "reward-shaping", "safety-layer", "statewise-lagrangian",
-                                                      "unconstrained"]
+    assert sorted(a["name"] for a in exp["algo"]) == ["al-rl", "ipo", "lagrangian", "pid-lagrangian", "reward-shaping",
+                                                      "safety-layer", "statewise-lagrangian"]
     assert [a["params"] for a in exp["algo"] if a["name"] == "safety-layer"] == [{"model": "exact", "filter": "invariant"}]
     per_rollout = [a for a in exp["algo"] if {"update_every"} & set(a.get("params", {}))]
-    assert sorted(a["name"] for a in per_rollout) == ["lagrangian", "pid-lagrangian"]
     rollout = exp["learner_kwargs"]["num_envs"] * exp["learner_kwargs"]["num_steps"]
-    assert {a["params"]["update_every"] for a in per_rollout} == {rollout}  # a dual step per PPO rollout
+    assert [(a["name"], a["params"]["update_every"]) for a in per_rollout] == [("pid-lagrangian", rollout)]
 
 
 def test_car_following_runs_the_cbf_filter_beside_the_one_step_layer_on_the_same_seeds():
