@@ -185,18 +185,23 @@ def test_a_worker_that_dies_fails_its_run_and_a_fresh_worker_computes_the_rest(t
     assert len(pids) == 1 and store.run(dying).status()["pid"] not in pids  # one replacement worker computed both
 
 
-@pytest.mark.skipif(importlib.util.find_spec("rejax") is None, reason="the rejax learners need the `jax` extra")
-def test_a_jax_run_gives_the_same_records_after_another_run_in_its_worker_as_alone(tmp_path: Path) -> None:
+REUSE_LEARNERS = {"rejax:PPO": {"num_envs": 4, "num_steps": 20, "num_minibatches": 4, "num_epochs": 2},
+                  "PPO": {"n_steps": 80, "batch_size": 40, "n_epochs": 2, "policy_kwargs": {"net_arch": [16]}}}
+
+
+@pytest.mark.parametrize("learner", REUSE_LEARNERS)
+def test_a_run_gives_the_same_records_after_another_run_in_its_worker_as_alone(tmp_path: Path, learner: str) -> None:
+    if learner.startswith("rejax:") and importlib.util.find_spec("rejax") is None:
+        pytest.skip("the rejax learners need the `jax` extra")
     budget = Budget(iterations=2, steps_per_iter=160, eval_episodes=2, eval_every=80)
-    kwargs = {"num_envs": 4, "num_steps": 20, "num_minibatches": 4, "num_epochs": 2}
 
     def spec(seed: int, iterations: int = 2) -> RunSpec:
         return RunSpec("reuse", "al-rl", ALGORITHMS.resolve("al-rl", {"rho0": 1.0}), "icrl/ConstrainedPendulum-v1",
-                       seed, replace(budget, iterations=iterations), learner="rejax:PPO", learner_kwargs=kwargs,
-                       env_kwargs={"max_episode_steps": 40})
+                       seed, replace(budget, iterations=iterations), learner=learner,
+                       learner_kwargs=REUSE_LEARNERS[learner], env_kwargs={"max_episode_steps": 40})
 
     shared, alone = ResultsStore(tmp_path / "shared"), ResultsStore(tmp_path / "alone")
-    first, target = spec(0, iterations=3), spec(1)  # the longer run first: it traces the learner the target reuses
+    first, target = spec(0, iterations=3), spec(1)  # the longer run first: its traces, caches, global RNGs
     assert run_benchmark([first, target], shared, quiet=True, executor="process", workers=1).done == 2
     assert run_benchmark([target], alone, quiet=True, executor="process", workers=1).done == 1
     assert shared.run(first).status()["pid"] == shared.run(target).status()["pid"]  # one worker computed both
