@@ -322,6 +322,9 @@ class ProcessExecutor:
 
         try:
             while True:
+                for gone in [w for w in workers if w.spec is None and not w.process.is_alive()]:  # died while idle
+                    gone.process.join(timeout=5)
+                    retire(gone)
                 while queue and not stop.is_set():
                     idle = next((w for w in workers if w.spec is None), None)
                     if idle is None and len(workers) >= self.slots:
