@@ -70,6 +70,7 @@ from icrl_bench.envs.jax import ConstrainedEnvironment, evaluation_starts, jax_e
 from icrl_bench.envs.jax.evaluation import state_costs  # noqa: E402
 from icrl_bench.envs.jax.safety import ExactFilter  # noqa: E402
 from icrl_bench.suite.context import RunContext  # noqa: E402
+from icrl_bench.suite.errors import RegistryError  # noqa: E402
 from icrl_bench.suite.spec import divisor_below, json_key  # noqa: E402
 from icrl_bench.suite.store import ROLLOUT_FILE  # noqa: E402
 
@@ -441,8 +442,8 @@ def learner_options(name: str, raw: dict[str, Any]) -> tuple[type, dict[str, Any
     if key not in ALGORITHMS:
         names = [PREFIX + n.upper() for n in ALGORITHMS]
         close = difflib.get_close_matches(name.upper().replace("REJAX:", PREFIX), names, n=1)
-        raise KeyError(f"no learner `{name}`.{f' Did you mean `{close[0]}`?' if close else ''} rejax learners: "
-                       f"{', '.join(names)}")
+        raise RegistryError(f"no learner `{name}`.{f' Did you mean `{close[0]}`?' if close else ''} rejax learners: "
+                            f"{', '.join(names)}")
     cls = ALGORITHMS[key]
     fields = set(cls.__dataclass_fields__) - _SET_BY_SUITE
     valid = sorted(fields - (_DDPG_FIXED if cls is SuiteDDPG else set()) | _NETWORK_OPTIONS[cls])
@@ -454,7 +455,7 @@ def learner_options(name: str, raw: dict[str, Any]) -> tuple[type, dict[str, Any
             raise ValueError(f"learner_kwargs `{option}` is fixed by DDPG (one critic, no delay, no target noise): use "
                              f"`rejax:TD3` to change it")
         if option not in valid:
-            raise KeyError(unknown_option(name, option, valid))
+            raise RegistryError(unknown_option(name, option, valid))
     if raw.get("normalize_rewards"):  # refused before a run, not a crash inside the training loop's first step
         raise ValueError("learner_kwargs `normalize_rewards` = true does not run with rejax 0.1.3 (its reward statistics "
                          "start as integers, and the training loop's carry then changes type): drop it")

@@ -24,7 +24,7 @@ from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckA
 from torch import nn
 
 from icrl_bench.baselines.solver import own_learners, prefixed_learners
-from icrl_bench.suite.errors import RegistryError, unknown
+from icrl_bench.suite.errors import RegistryError, did_you_mean, unknown
 
 _ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU, "gelu": nn.GELU}
 SBX_PREFIX = "sbx:"
@@ -164,9 +164,8 @@ _SET_BY_SUITE = {"self", "env", "seed", "device", "verbose", "_init_setup_model"
 
 def unknown_option(learner: str, option: str, valid: Sequence[str]) -> str:
     """The message for a learner_kwargs key `learner` does not take: the closest valid one, and all of them."""
-    hint = difflib.get_close_matches(option, valid, n=1)
-    return (f"learner `{learner}` has no option `{option}` (in learner_kwargs)."
-            f"{f' Did you mean `{hint[0]}`?' if hint else ''} Valid: {', '.join(valid)}.")
+    return (f"learner `{learner}` has no option `{option}` (in learner_kwargs).{did_you_mean(option, valid)} "
+            f"Valid: {', '.join(valid)}.")
 
 
 def check_discount(kwargs: Mapping[str, Any], default: float) -> None:
