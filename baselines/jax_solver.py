@@ -237,17 +237,34 @@ class SurrogateEnv(environment.Environment):
 
     def step(self, key: jax.Array, state: SurrogateState, action: Any, params: SurrogateParams
              ) -> tuple[jax.Array, SurrogateState, jax.Array, jax.Array, dict[str, jax.Array]]:
+        action, changed, before = self._before(state, action, params)
+        return self._after(state, action, changed, before, self.env.step(key, state.inner, action, params.inner), params)
+
+    def batch_step(self, keys: jax.Array, state: SurrogateState, action: Any, params: SurrogateParams
+                   ) -> tuple[jax.Array, SurrogateState, jax.Array, jax.Array, dict[str, jax.Array]]:
+        """`step` of a batch of envs, through the port's `batch_step` (which may draw the batch's starts together)."""
+        action, changed, before = jax.vmap(self._before, in_axes=(0, 0, None))(state, action, params)
+        out = self.env.batch_step(keys, state.inner, action, params.inner)
+        return jax.vmap(self._after, in_axes=(0, 0, 0, 0, 0, None))(state, action, changed, before, out, params)
+
+    def _before(self, state: SurrogateState, action: Any, params: SurrogateParams) -> tuple[Any, Any, jax.Array]:
+        """The action the port steps (the filter's, with a safety layer), whether the filter changed it, and the
+        observation the step is taken from."""
         changed = None
         if self.safety is not None:
             action, changed = self.safety(state.inner, action, params.inner)
-        before = self.env.get_obs(state.inner, params.inner)  # the observation the step is taken from
-        obs, inner, reward, done, info = self.env.step(key, state.inner, action, params.inner)
+        return action, changed, self.env.get_obs(state.inner, params.inner)
+
+    def _after(self, state: SurrogateState, action: Any, changed: Any, before: jax.Array, out: tuple,
+               params: SurrogateParams) -> tuple[jax.Array, SurrogateState, jax.Array, jax.Array, dict[str, jax.Array]]:
+        """The port's step `out` of `action` accounted and, with `shape_reward`, rewarded by the surrogate."""
+        obs, inner, reward, done, info = out
         cost = jnp.reshape(info["cost"], (self.m,)).astype(jnp.float32)
         acc = state.acc.step(cost, done, params.gamma, changed)
-        out = params.fn(jnp, reward, cost, params.weights, before) if self.shape_reward else reward
+        reward = params.fn(jnp, reward, cost, params.weights, before) if self.shape_reward else reward
         if self.safety is not None:
             info = {**info, "executed_action": action}
-        return obs, SurrogateState(inner, acc), out, done, info
+        return obs, SurrogateState(inner, acc), reward, done, info
 
     def reset(self, key: jax.Array, params: SurrogateParams) -> tuple[jax.Array, SurrogateState]:
         obs, inner = self.env.reset(key, params.inner)
@@ -263,7 +280,16 @@ class SurrogateEnv(environment.Environment):
 # ---- the learners ------------------------------------------------------------------------------------------------
 
 
-class SuitePPO(PPO):
+class _BatchSteps:
+    """The learners step their envs through `SurrogateEnv.batch_step` where rejax vmaps `step`, so that a port can
+    draw the new starts of a batch together (`ConstrainedEnvironment.batch_step`)."""
+
+    @property
+    def vmap_step(self) -> Any:
+        return self.env.batch_step
+
+
+class SuitePPO(_BatchSteps, PPO):
     """rejax's PPO that bootstraps at a time limit: a truncated (not terminated) step's reward gains gamma * V(s'),
     s' the step's own observation, so GAE, which cuts at every episode end, sees the value the episode would have
     gone on to collect."""
@@ -335,7 +361,7 @@ class SurrogateBuffer(ReplayBuffer):
                          done=d.done, next_obs=d.next_obs)
 
 
-class _SurrogateReplay:
+class _SurrogateReplay(_BatchSteps):
     """What the off-policy learners share: the surrogate buffer, and a step that stores done = terminated, the
     step's own next observation (rejax stored `done` and the auto-reset's observation) and the executed action where a
     safety layer filtered the proposal (as Dalal et al. store the projected action)."""

@@ -198,6 +198,32 @@ def test_the_ports_random_starts_follow_the_references_distribution(env_id: str,
     assert (port >= low).all() and (port < high).all()
 
 
+def test_the_pendulum_batch_whose_episodes_end_together_starts_again_from_one_pool_as_the_reference_would() -> None:
+    """`batch_step` gives the lanes whose episode ended starts from one pool of draws (`pooled_starts`): they follow
+    the reference's feasible distribution (KS as above), are certified by the reference and differ between lanes, and
+    the lanes whose episode goes on keep their own step (a step without the reset fails the first assertions)."""
+    env, params = jax_env("icrl/ConstrainedPendulum-v1")
+    n = 25
+    ends = np.arange(n) % 5 != 0  # 20 lanes at their last step, 5 going on
+    state = jax_pendulum.PendulumState(theta=jnp.linspace(-3.0, 1.4, n), theta_dot=jnp.zeros(n),
+                                       time=jnp.where(jnp.asarray(ends), params.max_steps_in_episode - 1, 3))
+    step = jax.jit(env.batch_step)
+    starts = []
+    for i in range(8):
+        obs, new, _, done, info = step(jax.random.split(jax.random.PRNGKey(i), n), state, jnp.zeros((n, 1)), params)
+        np.testing.assert_array_equal(np.asarray(done), ends)
+        np.testing.assert_array_equal(np.asarray(new.time), np.where(ends, 0, 4))
+        np.testing.assert_array_equal(np.asarray(obs)[~ends], np.asarray(info["next_obs"])[~ends])
+        drawn = np.stack([np.asarray(new.theta, np.float64), np.asarray(new.theta_dot, np.float64)], axis=1)[ends]
+        assert len(np.unique(drawn, axis=0)) == len(drawn)
+        starts.append(drawn)
+    port = np.concatenate(starts)
+    reference = _gym_starts("icrl/ConstrainedPendulum-v1", len(port))
+    for i in range(2):
+        assert stats.ks_2samp(port[:, i], reference[:, i]).pvalue > 1e-3, f"coordinate {i}"
+    assert all(reference_pendulum.reference_keeps_out(theta, omega) for theta, omega in port[:40])
+
+
 def test_the_grids_slip_follows_the_exact_model() -> None:
     """With slip, the port's next cell from the start, action right, is distributed as the reference's exact P."""
     env, params = jax_env("icrl/Grid-v0", slip=0.5)

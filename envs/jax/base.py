@@ -41,6 +41,12 @@ class ConstrainedEnvironment(environment.Environment):
         obs, state = jax.lax.cond(done, lambda: self.reset_where(key_reset, params, done), lambda: (obs_st, state_st))
         return obs, state, reward, done, {**info, "next_obs": obs_st}
 
+    def batch_step(self, keys: jax.Array, state: Any, action: Any, params: Any
+                   ) -> tuple[jax.Array, Any, jax.Array, jax.Array, dict[str, jax.Array]]:
+        """`step` of a batch of envs (one key, state and action per lane): vmapped `step`. A port whose start is a
+        costly rejection loop overrides it to draw the batch's new starts from one pool (envs/jax/pendulum.py)."""
+        return jax.vmap(self.step, in_axes=(0, 0, 0, None))(keys, state, action, params)
+
     def reset_where(self, key: jax.Array, params: Any, needed: jax.Array) -> tuple[jax.Array, Any]:
         """A start for the auto-reset, used only where `needed`. Draws it always (cheap starts); a port whose start is
         a costly rejection loop overrides this so that the loop runs only while some episode needs a start."""

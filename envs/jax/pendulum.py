@@ -7,9 +7,10 @@ Pendulum-v1's dynamics, observation (cos, sin, theta_dot), reward and time limit
 Starts (`start=`), the reference's distributions: "uniform" is Pendulum-v1's (theta in [-pi, pi), theta_dot in
 [-1, 1)); "safe" redraws it until outside the obstacle; "feasible" until outside the obstacle *and* the reference's
 hand controller keeps the pendulum out of it for `CERTIFY_STEPS` steps (`reference_keeps_out`, here in JAX: the
-controller's two look-ahead loops, 80 and 60 steps, run in full at each of the 200 steps of a certificate).
-A redraw loop draws `CANDIDATES` starts at a time and keeps the first admitted one (the same distribution as
-redrawing one at a time); in the auto-reset it runs only while some episode needs a start.
+controller's two look-ahead loops, 80 and 60 steps, run in full and unrolled at each of the 200 steps of a certificate).
+A redraw loop draws `CANDIDATES` starts per lane at a time and hands the admitted ones out in draw order (the same
+distribution as redrawing one at a time); in the auto-reset it runs only while some episode needs a start, once for
+the whole batch (`batch_step`).
 """
 
 from __future__ import annotations
@@ -85,7 +86,9 @@ def _forward(theta: jax.Array, omega: jax.Array, u: float) -> tuple[jax.Array, j
 
 def _look_ahead(theta: jax.Array, omega: jax.Array, steps: int, verdict: Any, otherwise: bool) -> jax.Array:
     """Full torque for up to `steps` steps; the first step whose `verdict(theta, omega)` is (decided, result) with
-    decided True gives the result, `otherwise` if none does (the reference's early-exit loops, run in full)."""
+    decided True gives the result, `otherwise` if none does (the reference's early-exit loops, run in full).
+    Unrolled: a rolled loop pays XLA's per-iteration cost 140 times per certificate step, which made a batch of 25
+    feasible starts 2.5x slower; an early-exit while loop gained little (under vmap some lane is always undecided)."""
     def body(carry: tuple, _: None) -> tuple[tuple, None]:
         theta, omega, decided, result = carry
         theta, omega = _forward(theta, omega, 2.0)
@@ -93,7 +96,7 @@ def _look_ahead(theta: jax.Array, omega: jax.Array, steps: int, verdict: Any, ot
         return (theta, omega, decided | now, jnp.where(decided, result, value)), None
 
     start = (theta, omega, jnp.asarray(False), jnp.asarray(otherwise))
-    (_, _, decided, result), _ = jax.lax.scan(body, start, None, length=steps)
+    (_, _, decided, result), _ = jax.lax.scan(body, start, None, length=steps, unroll=True)
     return jnp.where(decided, result, otherwise)
 
 
@@ -174,25 +177,55 @@ class ConstrainedPendulum(ConstrainedEnvironment):
     def reset_where(self, key: jax.Array, params: PendulumParams, needed: jax.Array
                     ) -> tuple[jax.Array, PendulumState]:
         """A start of this env's kind; the redraw loop of "safe" and "feasible" runs only while `needed` and none is
-        admitted yet (its first round happens only where a start is needed)."""
-        high = jnp.asarray([DEFAULT_X, DEFAULT_Y], jnp.result_type(float))
+        admitted yet (its first round happens only where a start is needed): `pooled_starts` of one lane."""
         if self.start == "uniform":
+            high = jnp.asarray([DEFAULT_X, DEFAULT_Y], jnp.result_type(float))
             theta, theta_dot = jax.random.uniform(key, (2,), minval=-high, maxval=high)
-        else:
-            def redraw(carry: tuple) -> tuple:
-                key, theta, theta_dot, found = carry
-                key, sub = jax.random.split(key)
-                cand = jax.random.uniform(sub, (CANDIDATES, 2), minval=-high, maxval=high)
-                ok = self._admits(cand[:, 0], cand[:, 1])
-                first = jnp.argmax(ok)
-                take = ~found & ok[first]
-                return (key, jnp.where(take, cand[first, 0], theta), jnp.where(take, cand[first, 1], theta_dot),
-                        found | ok[first])
+            state = PendulumState(theta=theta, theta_dot=theta_dot, time=0)
+            return self.get_obs(state), state
+        obs, state = self.pooled_starts(key, jnp.reshape(needed, (1,)))
+        return obs[0], jax.tree.map(lambda x: x[0], state)
 
-            zero = jnp.zeros((), high.dtype)
-            _, theta, theta_dot, _ = jax.lax.while_loop(lambda carry: ~carry[3], redraw, (key, zero, zero, ~needed))
-        state = PendulumState(theta=theta, theta_dot=theta_dot, time=0)
-        return self.get_obs(state), state
+    def pooled_starts(self, key: jax.Array, needed: jax.Array) -> tuple[jax.Array, PendulumState]:
+        """Starts for the n lanes `needed` (n,) from rounds of `CANDIDATES` x n draws: each round's admitted draws go,
+        in draw order, to the lanes still without one (draws are i.i.d., so every lane's start has the one-lane
+        redraw's distribution). One pool serves a batch of 25 in ~1 round where 25 one-lane loops under vmap run
+        until the unluckiest lane is admitted (~2.8 rounds): `batch_step`'s resets cost a third."""
+        n = needed.shape[0]
+        high = jnp.asarray([DEFAULT_X, DEFAULT_Y], jnp.result_type(float))
+
+        def redraw(carry: tuple) -> tuple:
+            key, theta, theta_dot, found = carry
+            key, sub = jax.random.split(key)
+            cand = jax.random.uniform(sub, (CANDIDATES * n, 2), minval=-high, maxval=high)
+            ok = self._admits(cand[:, 0], cand[:, 1])
+            admitted = cand[jnp.argsort(~ok, stable=True)]  # the admitted draws first, in draw order
+            slot = jnp.cumsum(~found) - 1  # a lane's place among the lanes still without a start
+            take = ~found & (slot < ok.sum())
+            pick = admitted[jnp.clip(slot, 0, CANDIDATES * n - 1)]
+            return key, jnp.where(take, pick[:, 0], theta), jnp.where(take, pick[:, 1], theta_dot), found | take
+
+        zero = jnp.zeros(n, high.dtype)
+        _, theta, theta_dot, _ = jax.lax.while_loop(lambda c: ~c[3].all(), redraw, (key, zero, zero, ~needed))
+        state = PendulumState(theta=theta, theta_dot=theta_dot, time=jnp.zeros(n, jnp.int32))
+        return jax.vmap(self.get_obs)(state), state
+
+    def batch_step(self, keys: jax.Array, state: PendulumState, action: jax.Array, params: PendulumParams
+                   ) -> tuple[jax.Array, PendulumState, jax.Array, jax.Array, dict[str, jax.Array]]:
+        """`step` of a batch, the lanes whose episode ended starting again from one pool (`pooled_starts`, keyed by
+        the first lane's reset key) instead of a redraw loop each; "uniform" starts are drawn per lane."""
+        if self.start == "uniform":
+            return super().batch_step(keys, state, action, params)
+        split = jax.vmap(jax.random.split)(keys)
+        obs_st, state_st, reward, done, info = jax.vmap(self.step_env, in_axes=(0, 0, 0, None))(
+            split[:, 0], state, action, params)
+        obs_new, state_new = self.pooled_starts(split[0, 1], done)
+
+        def pick(new: jax.Array, old: jax.Array) -> jax.Array:
+            return jnp.where(jnp.reshape(done, done.shape + (1,) * (old.ndim - 1)), new, old)
+
+        return (pick(obs_new, obs_st), jax.tree.map(pick, state_new, state_st), reward, done,
+                {**info, "next_obs": obs_st})
 
     def _admits(self, theta: jax.Array, theta_dot: jax.Array) -> jax.Array:
         outside = normalize_angle(theta) < _LOW

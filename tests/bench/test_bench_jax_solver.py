@@ -109,3 +109,41 @@ def test_suite_rejax_ppo_against_suite_sbx_ppo(benchmark, tmp_path_factory):
                          lambda: _suite_rejax(steps, tmp_path_factory.mktemp("rejax")), ROUNDS, WARMUP)
     _report(benchmark, f"PPO through the suite, {PENDULUM}", rounds, ("sbx", "rejax"))
     assert rounds.ratio > 0
+
+
+OFF_POLICY_STEPS, OFF_POLICY_TINY, OFF_POLICY_ROUNDS = 6_000, 300, 3
+OFF_POLICY = {  # batch 256, one gradient step per env step, 64x64 networks and 1,000 random steps first, on both sides
+    "SAC": ({"num_envs": 1, "batch_size": 256, "fill_buffer": 1_000, "hidden_layer_sizes": [64, 64]},
+            {"batch_size": 256, "train_freq": 1, "gradient_steps": 1, "learning_starts": 1_000,
+             "policy_kwargs": {"net_arch": [64, 64]}}),
+    "TD3": ({"num_envs": 1, "batch_size": 256, "fill_buffer": 1_000},  # rejax fixes TD3's networks at 64x64
+            {"batch_size": 256, "train_freq": 1, "gradient_steps": 1, "learning_starts": 1_000,
+             "policy_kwargs": {"net_arch": [64, 64]}}),
+}
+"""The issue's trial settings for SAC and TD3; rejax's buffer is sized to the run by the solver, SBX's likewise here."""
+
+
+def _suite_seconds(learner: str, kwargs: dict, steps: int, root: Path) -> float:
+    """Seconds per 1,000 steps of a two-iteration AL-RL run through the suite, its evaluation episodes left out."""
+    wall, evaluation = _suite(PENDULUM, learner, kwargs, steps, root)
+    return (wall - evaluation) * PER / steps
+
+
+@pytest.mark.skipif(not sbx_installed(), reason="the SBX learners need the `jax` extra")
+@pytest.mark.parametrize("algo", sorted(OFF_POLICY))
+def test_suite_rejax_off_policy_against_suite_sbx(benchmark, tmp_path_factory, algo):
+    """Off-policy learners through the suite, rejax against SBX (target: rejax >= 2x SBX per core). Each side pays
+    its run's setup (build, first compile of its iteration) alike, the rejax side's compile left out by the warm-up
+    round and the persistent compilation cache being per process here."""
+    steps = OFF_POLICY_TINY if benchmark.disabled else OFF_POLICY_STEPS
+    rejax_kwargs, sbx_kwargs = OFF_POLICY[algo]
+    if benchmark.disabled:
+        rejax_kwargs = {**rejax_kwargs, "fill_buffer": 100, "batch_size": 32}
+        sbx_kwargs = {**sbx_kwargs, "learning_starts": 100, "batch_size": 32}
+    rounds = interleaved(
+        benchmark, lambda: _suite_seconds(f"sbx:{algo}", {**sbx_kwargs, "buffer_size": steps}, steps,
+                                          tmp_path_factory.mktemp("sbx")),
+        lambda: _suite_seconds(f"rejax:{algo}", rejax_kwargs, steps, tmp_path_factory.mktemp("rejax")),
+        OFF_POLICY_ROUNDS, WARMUP)
+    _report(benchmark, f"{algo} through the suite, {PENDULUM}", rounds, ("sbx", "rejax"))
+    assert rounds.ratio > 0
