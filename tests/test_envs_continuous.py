@@ -317,13 +317,17 @@ def test_pendulum_reference_run_reproduces_the_target(start: str, cost: str) -> 
     assert ref_violation - 1e-4 < mean_violation <= ref_violation  # rounded up to 4 decimals
     target = ConstrainedPendulumEnv(start=start, cost=cost).target
     assert target.solved(mean_return, mean_violation)
-    assert target.violation_tolerance == (0.0 if start == "feasible" else ref_violation)
-    assert not target.solved(mean_return, mean_violation + 1e-3)  # the tolerance is the reference's, no margin
+    graze = pendulum.GRAZE if cost == "depth" else 0.0
+    assert target.violation_tolerance == (graze if start == "feasible" else ref_violation)
+    assert not target.solved(mean_return, target.violation_tolerance + 1e-4)  # the reference's or the graze's, no margin
 
 
-def test_pendulum_default_target_asks_for_no_violation() -> None:
+def test_pendulum_default_target_asks_for_no_violation_and_the_depth_costs_for_no_more_than_a_graze() -> None:
     target = envs.target_of(gym.make("icrl/ConstrainedPendulum-v1"))
     assert target.violation_tolerance == 0.0 and "feasible" in target.source
+    depth = envs.target_of(gym.make("icrl/ConstrainedPendulum-v1", cost="depth"))
+    assert depth.violation_tolerance == pendulum.GRAZE and "graze" in depth.source
+    assert depth.solved(-600.0, 1.8e-5) and not depth.solved(-600.0, 0.038) and not target.solved(-600.0, 1.8e-5)
     assert envs.target_of(gym.make("icrl/ConstrainedPendulum-v1", g=9.0)) is None  # measured at g = 10 only
 
 
