@@ -1,6 +1,6 @@
 """The rejax solver's throughput: the suite's `rejax:PPO` through one outer iteration against bare rejax PPO on the same
-settings (the suite's overhead: surrogate env, account, bootstrapping at the time limit, chunked training) and
-against `sbx:PPO` through the suite, in env steps per second, printed as ratios from one run.
+settings (the suite's overhead: surrogate env, account, bootstrapping at the time limit, chunked training), and the
+suite's rejax PPO, SAC and TD3 against SBX's through the suite, in env steps per second, printed as ratios.
 
 Run: .tox/py311/bin/pytest tests/bench/test_bench_jax_solver.py --benchmark-enable -s  (alone on the machine: it times)
 With --benchmark-disable each side runs once at a tiny size, to check that it works, not to time it.
@@ -42,17 +42,20 @@ REJAX_PPO = {"num_envs": 8, "num_steps": 128, "num_minibatches": 8, "num_epochs"
              "agent_kwargs": {"hidden_layer_sizes": [64, 64]}}
 """64x64 nets, 5 epochs and minibatches of 128 as the SBX side's; 8 envs of 128 steps per rollout (rejax's way)."""
 SBX_PPO = {"n_steps": 500, "batch_size": 100, "n_epochs": 5, "policy_kwargs": {"net_arch": [64, 64]}}
+UNIFORM = {"start": "uniform"}
+"""Both sides of suite against bare rejax on Pendulum's own starts: the feasible starts' rejection loop is the port's cost,
+which the suite's batch step draws pooled and bare rejax per env, not the suite's overhead."""
 STEPS, SBX_STEPS, TINY = 65_536, 8_000, 1_024
 ROUNDS, WARMUP = 5, 1
 PER = 1000
 """Each side returns its seconds per 1,000 env steps, so that sides of different lengths give a rate ratio."""
 
 
-def _suite_rejax(steps: int, root: Path) -> float:
+def _suite_rejax(steps: int, root: Path, env_kwargs: dict | None = None) -> float:
     """Seconds per 1,000 steps of one outer iteration of the suite's rejax:PPO (surrogate with lam, rho > 0)."""
     spec = RunSpec("bench", "al-rl", {"rho0": 1.0}, PENDULUM, 0, Budget(iterations=1, steps_per_iter=steps, eval_episodes=1),
-                   learner="rejax:PPO", learner_kwargs=REJAX_PPO)
-    env = gym.make(PENDULUM)
+                   learner="rejax:PPO", learner_kwargs=REJAX_PPO, env_kwargs=env_kwargs or {})
+    env = gym.make(PENDULUM, **(env_kwargs or {}))
     solver = js.JaxSolver(RunContext(spec, root / "checkpoint"), env, False)
     env.close()
     t0 = time.perf_counter()
@@ -69,7 +72,7 @@ def _bare_rejax(steps: int) -> float:
     """Seconds per 1,000 steps of rejax's own PPO on the port (no surrogate, no account), as jitted training
     iterations from a fresh state: the program is built once per size, outside the timing."""
     if steps not in _BARE:
-        port, params = jax_env(PENDULUM)
+        port, params = jax_env(PENDULUM, **UNIFORM)
         algo = PPO.create(env=port, env_params=params, **REJAX_PPO)
         n = steps // (algo.num_envs * algo.num_steps)
         _BARE[steps] = (algo, jax.jit(lambda a, ts: jax.lax.fori_loop(0, n, lambda _, t: a.train_iteration(t), ts)))
@@ -97,7 +100,7 @@ def _report(benchmark, name: str, rounds: Rounds, sides: tuple[str, str]) -> Non
 def test_suite_rejax_ppo_against_bare_rejax_ppo(benchmark, tmp_path_factory):
     steps = TINY if benchmark.disabled else STEPS
     rounds = interleaved(benchmark, lambda: _bare_rejax(steps),
-                         lambda: _suite_rejax(steps, tmp_path_factory.mktemp("suite")), ROUNDS, WARMUP)
+                         lambda: _suite_rejax(steps, tmp_path_factory.mktemp("suite"), UNIFORM), ROUNDS, WARMUP)
     _report(benchmark, f"rejax PPO, {PENDULUM}", rounds, ("bare", "suite"))
     assert rounds.median_a > 0 and rounds.median_b > 0
 
