@@ -88,7 +88,8 @@ def _look_ahead(theta: jax.Array, omega: jax.Array, steps: int, verdict: Any, ot
     """Full torque for up to `steps` steps; the first step whose `verdict(theta, omega)` is (decided, result) with
     decided True gives the result, `otherwise` if none does (the reference's early-exit loops, run in full).
     Unrolled: a rolled loop pays XLA's per-iteration cost 140 times per certificate step, which made a batch of 25
-    feasible starts 2.5x slower; an early-exit while loop gained little (under vmap some lane is always undecided)."""
+    feasible starts 3x slower (179 ms against 58); an early-exit while loop gained little (under vmap some lane is
+    always undecided)."""
     def body(carry: tuple, _: None) -> tuple[tuple, None]:
         theta, omega, decided, result = carry
         theta, omega = _forward(theta, omega, 2.0)
