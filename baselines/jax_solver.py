@@ -27,7 +27,6 @@ What rejax 0.1.3 gets wrong for the suite, and the subclasses here fix:
 
 from __future__ import annotations
 
-import difflib
 import functools
 import json
 import pickle
@@ -70,7 +69,7 @@ from icrl_bench.envs.jax import ConstrainedEnvironment, evaluation_starts, jax_e
 from icrl_bench.envs.jax.evaluation import state_costs  # noqa: E402
 from icrl_bench.envs.jax.safety import ExactFilter  # noqa: E402
 from icrl_bench.suite.context import RunContext  # noqa: E402
-from icrl_bench.suite.errors import RegistryError  # noqa: E402
+from icrl_bench.suite.errors import RegistryError, did_you_mean  # noqa: E402
 from icrl_bench.suite.spec import divisor_below, json_key  # noqa: E402
 from icrl_bench.suite.store import ROLLOUT_FILE  # noqa: E402
 
@@ -467,8 +466,8 @@ def learner_options(name: str, raw: dict[str, Any]) -> tuple[type, dict[str, Any
     key = name[len(PREFIX):].lower()
     if key not in ALGORITHMS:
         names = [PREFIX + n.upper() for n in ALGORITHMS]
-        close = difflib.get_close_matches(name.upper().replace("REJAX:", PREFIX), names, n=1)
-        raise RegistryError(f"no learner `{name}`.{f' Did you mean `{close[0]}`?' if close else ''} rejax learners: "
+        hint = did_you_mean(name.upper().replace("REJAX:", PREFIX), names)
+        raise RegistryError(f"no learner `{name}`.{hint} rejax learners: "
                             f"{', '.join(names)}")
     cls = ALGORITHMS[key]
     fields = set(cls.__dataclass_fields__) - _SET_BY_SUITE
