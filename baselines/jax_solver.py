@@ -45,8 +45,10 @@ jax_environment()  # before JAX is first imported: the CPU flags that make runs 
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+import optax  # noqa: E402
 from flax import linen as nn  # noqa: E402
 from flax import struct  # noqa: E402
+from flax.training.train_state import TrainState  # noqa: E402
 from gymnax.environments import environment  # noqa: E402
 from rejax import PPO, SAC, TD3  # noqa: E402
 from rejax.algos.algorithm import register_init  # noqa: E402
@@ -291,7 +293,24 @@ class _BatchSteps:
 class SuitePPO(_BatchSteps, PPO):
     """rejax's PPO that bootstraps at a time limit: a truncated (not terminated) step's reward gains gamma * V(s'),
     s' the step's own observation, so GAE, which cuts at every episode end, sees the value the episode would have
-    gone on to collect."""
+    gone on to collect. With `anneal_lr` (CleanRL's option) the step size falls linearly from `learning_rate` to 0
+    over the run's whole budget (`total_timesteps`, set by the suite), across outer iterations: the late iterates
+    move little, so a solved policy is not trained away by the steps that follow it."""
+
+    anneal_lr: bool = struct.field(pytree_node=False, default=False)
+
+    @register_init
+    def initialize_network_params(self, rng: jax.Array) -> dict[str, Any]:
+        """rejax's networks and optimisers, the optimisers on the annealed step size where `anneal_lr` is set."""
+        if not self.anneal_lr:
+            return super().initialize_network_params(rng)
+        _, rng_actor, rng_critic = jax.random.split(rng, 3)  # rejax's own draws
+        obs = jnp.empty([1, *self.env.observation_space(self.env_params).shape])
+        updates = self.total_timesteps // (self.num_envs * self.num_steps) * self.num_epochs * self.num_minibatches
+        lr = optax.linear_schedule(self.learning_rate, 0.0, max(updates, 1))
+        tx = optax.chain(optax.clip(self.max_grad_norm), optax.adam(learning_rate=lr))
+        return {"actor_ts": TrainState.create(apply_fn=(), params=self.actor.init(rng_actor, obs, rng_actor), tx=tx),
+                "critic_ts": TrainState.create(apply_fn=(), params=self.critic.init(rng_critic, obs), tx=tx)}
 
     def collect_trajectories(self, ts: Any) -> tuple[Any, Any]:
         from rejax.algos.ppo import Trajectory
@@ -501,7 +520,7 @@ def _algorithm(env_id: str, env_kwargs: str, learner: str, config: str, safety: 
     the structure of its train state, built once per process: its static parts (env, filter, networks, the state's
     class, which rejax makes anew in every `init_state`) are what the jitted functions are keyed on, so every run of
     the same settings reuses the programs of the first."""
-    cls, _ = learner_options(learner, json.loads(config))
+    cls = ALGORITHMS[learner[len(PREFIX):].lower()]  # the config was checked by `learner_options`
     port, params = jax_env(env_id, **json.loads(env_kwargs))
     kwargs = json.loads(config)
     gamma = float(kwargs.get("gamma", 0.99))
@@ -615,6 +634,8 @@ class JaxSolver:
                             f"rejax:PPO and rejax:SAC can")
         if cls is not SuitePPO:  # the buffer sized to the run (rejax's SAC slows ~3x with its 131,072 default here)
             config.setdefault("buffer_size", min(131_072, spec.budget.iterations * spec.budget.steps_per_iter))
+        if config.get("anneal_lr"):  # the schedule's length (only here: other runs of any budget share one program)
+            config["total_timesteps"] = spec.budget.iterations * spec.budget.steps_per_iter
         self.ctx, self.spec = ctx, spec
         self.algo, self.port, self.safety, structure = _algorithm(spec.env_id, json_key(dict(spec.env_kwargs)),
                                                                   spec.learner, json_key(config), settings)

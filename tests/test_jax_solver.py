@@ -229,6 +229,29 @@ def test_an_in_learner_rule_moves_inside_the_iteration(tmp_path):
     assert {row["lam"] for row in store.run(still).curve() if row["k"] == 0} == {0.0}
 
 
+def _policy_moves(spec: RunSpec, tmp_path: Any) -> list[float]:
+    """The largest change of any actor weight in each outer iteration of `spec`'s run (the same multipliers)."""
+    solver = solver_of(spec, tmp_path)
+    moves = []
+    for _ in range(spec.budget.iterations):
+        before = [np.asarray(w) for w in jax.tree.leaves(solver.ts.actor_ts.params)]
+        solver.train(Multipliers(lam=-0.5, rho=1.0), spec.budget.steps_per_iter)
+        moves.append(max(float(np.abs(np.asarray(w) - b).max())
+                         for w, b in zip(jax.tree.leaves(solver.ts.actor_ts.params), before, strict=True)))
+    return moves
+
+
+def test_an_annealed_step_size_leaves_the_last_iteration_a_fraction_of_the_first_ones_move(tmp_path):
+    # the step size falls linearly to 0 over the 3 iterations (means 5/6, 1/2, 1/6 of it): the last one moves the
+    # policy a fifth as much as the constant step size does, the first about as much
+    plain = _policy_moves(_spec("rejax:PPO"), tmp_path / "plain")
+    annealed = _policy_moves(_spec("rejax:PPO", kwargs={**KWARGS["rejax:PPO"], "anneal_lr": True}), tmp_path / "a")
+    assert annealed[0] > 0.7 * plain[0] and annealed[2] < 0.25 * plain[2]
+    assert annealed[0] > annealed[1] > annealed[2] > 0.0
+    with pytest.raises(KeyError, match="anneal_lr"):  # PPO's option only
+        js.learner_options("rejax:SAC", {"anneal_lr": True})
+
+
 IPO = {"t0": 1.0, "c_t": 2.0, "eps": 0.1}
 LINEAR, CAR = "icrl/LinearSystem-v0", "icrl/CarFollowing-v0"
 CASES = [("rejax:PPO", "al-rl", None, PENDULUM), ("rejax:SAC", "lagrangian", {"lr": 0.5, "update_every": 80}, PENDULUM),
