@@ -258,13 +258,17 @@ CASES = [("rejax:PPO", "al-rl", None, PENDULUM), ("rejax:SAC", "lagrangian", {"l
          ("rejax:TD3", "al-rl", None, PENDULUM), ("rejax:DDPG", "al-rl", None, PENDULUM),
          ("rejax:PPO", "ipo", IPO, PENDULUM), ("rejax:SAC", "ipo", IPO, PENDULUM),
          ("rejax:PPO", "safety-layer", {"model": "exact", "filter": "invariant"}, LINEAR),
-         ("rejax:SAC", "safety-layer", {"model": "exact", "filter": "cbf"}, CAR)]
+         ("rejax:SAC", "safety-layer", {"model": "exact", "filter": "cbf"}, CAR),
+         ("rejax:PPO", "lagrangian", {"lr": 1.0}, LINEAR, {**KWARGS["rejax:PPO"], "anneal_lr": True})]
+"""(learner, algorithm, its params, env id[, learner_kwargs]): the last one's annealed step size is in its checkpoint."""
 
 
-@pytest.mark.parametrize(("learner", "algo", "params", "env_id"), CASES, ids=[f"{c[0][6:]}-{c[1]}" for c in CASES])
-def test_runs_repeat_exactly_and_a_stopped_run_resumes_to_the_same_records(tmp_path, learner, algo, params, env_id):
+@pytest.mark.parametrize("case", CASES, ids=[f"{c[0][6:]}-{c[1]}{'-annealed' if len(c) > 4 else ''}" for c in CASES])
+def test_runs_repeat_exactly_and_a_stopped_run_resumes_to_the_same_records(tmp_path, case):
+    learner, algo, params, env_id, kwargs = (*case, None)[:5]
     store = ResultsStore(tmp_path)
-    whole, again, stopped = (_spec(learner, algo, params, benchmark=b, env_id=env_id) for b in ("whole", "again", "stopped"))
+    whole, again, stopped = (_spec(learner, algo, params, benchmark=b, env_id=env_id, kwargs=kwargs)
+                             for b in ("whole", "again", "stopped"))
     run_of(store, whole)
     run_of(store, again)
     assert len(records_of(store, whole)) == 3 and records_of(store, whole) == records_of(store, again)
@@ -280,7 +284,7 @@ def test_runs_repeat_exactly_and_a_stopped_run_resumes_to_the_same_records(tmp_p
     assert [r.k for r in run.records()] == [0, 1]
     assert run_of(store, stopped) == "done"
     assert records_of(store, stopped) == records_of(store, whole) and run.curve() == store.run(whole).curve()
-    other = _spec(learner, algo, params, seed=2, benchmark="seed2", env_id=env_id)
+    other = _spec(learner, algo, params, seed=2, benchmark="seed2", env_id=env_id, kwargs=kwargs)
     run_of(store, other)
     assert records_of(store, other) != records_of(store, whole)
 
