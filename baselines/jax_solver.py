@@ -48,7 +48,6 @@ import jax.numpy as jnp  # noqa: E402
 import optax  # noqa: E402
 from flax import linen as nn  # noqa: E402
 from flax import struct  # noqa: E402
-from flax.training.train_state import TrainState  # noqa: E402
 from gymnax.environments import environment  # noqa: E402
 from rejax import PPO, SAC, TD3  # noqa: E402
 from rejax.algos.algorithm import register_init  # noqa: E402
@@ -301,16 +300,15 @@ class SuitePPO(_BatchSteps, PPO):
 
     @register_init
     def initialize_network_params(self, rng: jax.Array) -> dict[str, Any]:
-        """rejax's networks and optimisers, the optimisers on the annealed step size where `anneal_lr` is set."""
+        """rejax's networks and optimisers, the optimisers swapped for ones on the annealed step size where `anneal_lr`
+        is set (the same networks and draws either way)."""
+        states = super().initialize_network_params(rng)
         if not self.anneal_lr:
-            return super().initialize_network_params(rng)
-        _, rng_actor, rng_critic = jax.random.split(rng, 3)  # rejax's own draws
-        obs = jnp.empty([1, *self.env.observation_space(self.env_params).shape])
+            return states
         updates = self.total_timesteps // (self.num_envs * self.num_steps) * self.num_epochs * self.num_minibatches
         lr = optax.linear_schedule(self.learning_rate, 0.0, max(updates, 1))
         tx = optax.chain(optax.clip(self.max_grad_norm), optax.adam(learning_rate=lr))
-        return {"actor_ts": TrainState.create(apply_fn=(), params=self.actor.init(rng_actor, obs, rng_actor), tx=tx),
-                "critic_ts": TrainState.create(apply_fn=(), params=self.critic.init(rng_critic, obs), tx=tx)}
+        return {name: state.replace(tx=tx, opt_state=tx.init(state.params)) for name, state in states.items()}
 
     def collect_trajectories(self, ts: Any) -> tuple[Any, Any]:
         from rejax.algos.ppo import Trajectory
